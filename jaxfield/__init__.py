@@ -1,0 +1,44 @@
+"""jaxfield: smooth, collision-free feedback vector fields over cell decompositions, in JAX.
+
+```python
+import jaxfield as jf
+env = jf.load_environment("map.geojson")
+field = jf.build_field(env)
+v = jf.evaluate(field, points)
+r = jf.rollout(field, starts, dt=0.02, steps=2000)
+```
+"""
+
+from ._errors import (
+    DecompositionError as DecompositionError,
+    EmptyFreeSpaceError as EmptyFreeSpaceError,
+    EnvironmentError as EnvironmentError,
+    EnvironmentFormatError as EnvironmentFormatError,
+    FieldFileError as FieldFileError,
+    GoalError as GoalError,
+    InvalidGeometryError as InvalidGeometryError,
+    JaxfieldError as JaxfieldError,
+    NonFiniteCoordinateError as NonFiniteCoordinateError,
+    PlanError as PlanError,
+    SelfIntersectionError as SelfIntersectionError,
+    StartError as StartError,
+)
+from ._env import (
+    Environment as Environment,
+    example_environment as example_environment,
+    load_environment as load_environment,
+)
+from ._complex import CellComplex as CellComplex
+from ._plan import Plan as Plan, make_plan as make_plan
+from ._types import Field as Field, FieldGeometry as FieldGeometry, FieldParams as FieldParams
+from ._field import (
+    build_field as build_field,
+    decompose as decompose,
+    evaluate as evaluate,
+    locate as locate,
+)
+from ._rollout import Rollout as Rollout, rollout as rollout
+from ._io import load_field as load_field, save_field as save_field
+from ._pack import pack as pack
+
+__version__ = "0.1.0"

@@ -1,0 +1,102 @@
+"""save_field / load_field: a versioned `.npz` of the packed arrays (host side).
+
+The file holds the geometry and parameter arrays, the format version, and the
+complex's cells (vertex arrays) and plan so plotting works after loading. The
+environment is stored as GeoJSON text when it has one.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import fields
+
+import numpy as np
+import jax.numpy as jnp
+
+from ._errors import FieldFileError
+from ._types import Field, FieldGeometry, FieldInfo, FieldParams
+
+__all__ = ["save_field", "load_field", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+_MAGIC = "jaxfield-field"
+
+
+def save_field(field: Field, path) -> None:
+    """Write `field` to `path` (a `.npz`; host side)."""
+    arrays = {}
+    for f in fields(FieldGeometry):
+        arrays["geometry/" + f.name] = np.asarray(getattr(field.geometry, f.name))
+    for f in fields(FieldParams):
+        arrays["params/" + f.name] = np.asarray(getattr(field.params, f.name))
+    info = field.info
+    meta = dict(magic=_MAGIC, version=FORMAT_VERSION, dtype=str(field.dtype),
+                options=info.options, build_seconds=info.build_seconds)
+    cx, plan = info.complex, info.plan
+    if cx is not None:
+        arrays["complex/vertex_counts"] = np.array([len(v) for v in cx.vertices])
+        arrays["complex/vertices"] = np.concatenate(cx.vertices)
+        meta["complex_method"] = cx.method
+        meta["complex_dim"] = cx.dim
+    if plan is not None:
+        for name in ("successor", "exit_face", "reachable", "cost"):
+            arrays["plan/" + name] = np.asarray(getattr(plan, name))
+        arrays["plan/goal"] = np.asarray(plan.goal)
+        meta["plan_goal_cell"] = int(plan.goal_cell)
+        meta["plan_method"] = plan.method
+    env = info.environment
+    if env is not None and hasattr(env, "to_geojson"):
+        meta["environment_geojson"] = env.to_geojson()
+    arrays["meta"] = np.array(json.dumps(meta))
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+
+
+def load_field(path) -> Field:
+    """Read a field written by `save_field`; a corrupt file or another format
+    version raises `FieldFileError`."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(str(data.pop("meta")))
+    except FileNotFoundError:
+        raise FieldFileError(f"{path}: no such field file") from None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+        raise FieldFileError(f"{path}: not a readable jaxfield field file ({e})") from None
+    if not isinstance(meta, dict) or meta.get("magic") != _MAGIC:
+        raise FieldFileError(f"{path}: not a jaxfield field file")
+    if meta.get("version") != FORMAT_VERSION:
+        raise FieldFileError(
+            f"{path}: field file format version {meta.get('version')}, this jaxfield reads "
+            f"version {FORMAT_VERSION}; rebuild the field with `jaxfield build`"
+        )
+    try:
+        geom = FieldGeometry(**{f.name: jnp.asarray(data["geometry/" + f.name]) for f in fields(FieldGeometry)})
+        params = FieldParams(**{f.name: jnp.asarray(data["params/" + f.name]) for f in fields(FieldParams)})
+    except KeyError as e:
+        raise FieldFileError(f"{path}: field file is missing array {e}") from None
+    cx = plan = env = None
+    if "complex/vertices" in data:
+        from ._complex import CellComplex
+
+        counts = data["complex/vertex_counts"]
+        polys = np.split(data["complex/vertices"], np.cumsum(counts)[:-1])
+        cx = CellComplex.from_polygons(polys, method=meta.get("complex_method", "custom"), check=False)
+    if "plan/successor" in data:
+        from ._plan import Plan
+
+        plan = Plan(goal=data["plan/goal"], goal_cell=meta["plan_goal_cell"],
+                    successor=data["plan/successor"], exit_face=data["plan/exit_face"],
+                    reachable=data["plan/reachable"], cost=data["plan/cost"],
+                    method=meta.get("plan_method", "dijkstra"))
+    if "environment_geojson" in meta:
+        try:
+            from ._env import Environment
+
+            env = Environment.from_geojson(meta["environment_geojson"])
+        except Exception:  # the field itself is intact; the map is only for plots
+            env = None
+    info = FieldInfo(complex=cx, plan=plan, environment=env, bounds=None if cx is None else cx.bounds,
+                     build_seconds=meta.get("build_seconds", {}), options=meta.get("options", {}))
+    return Field(geometry=geom, params=params, info=info)

@@ -1,0 +1,162 @@
+"""The Field pytree: padded geometry, tunable parameters, host-side metadata.
+
+Padding contract (C cells, F face slots per cell, d dimensions):
+
+* a padded face slot `j >= F_c` of cell `c` has `face_mask[c, j] = False`,
+  `normals[c, j] = 0`, `offsets[c, j] = 1` (so `normals @ x - offsets = -1`:
+  never the binding face), `face_weight[c, j] = 0`, `neighbor[c, j] = -1`
+  and `face_slot[c, j] = 0` (a valid index whose value is never selected);
+* `grid_cells` rows are padded with -1 after the real candidates;
+* outputs for points outside the free space, or in cells not connected to the
+  goal, are NaN rows (vectors) and -1 (cell ids).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field as dc_field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["FieldGeometry", "FieldParams", "Field", "FieldInfo", "CELL_INTERMEDIATE", "CELL_GOAL", "CELL_UNREACHABLE"]
+
+CELL_INTERMEDIATE = 0
+CELL_GOAL = 1
+CELL_UNREACHABLE = -1
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FieldGeometry:
+    """Fixed geometry of a packed field (device arrays; see the module docstring).
+
+    Attributes:
+        normals: `(C, F, d)` unit outward face normals.
+        offsets: `(C, F)` with `normals @ x <= offsets` inside the cell.
+        face_mask: `(C, F)` bool, real face (True) or padding.
+        face_weight: `(C, F)` scale of the face distance: 1 in intermediate cells,
+            `1 / (offset - normal . goal)` in the goal cell (so the regions of
+            influence there are the cones from the goal over each face), 0 padded.
+        neighbor: `(C, F)` int32 cell across each face, -1 on the boundary.
+        face_slot: `(C, F)` int32 row of `FieldParams.face_vectors` used by each
+            face; the two cells of a face the plan crosses share one row.
+        exit_face: `(C,)` int32 exit face, -1 for the goal cell and unreachable cells.
+        cell_kind: `(C,)` int32: 0 intermediate, 1 goal cell, -1 unreachable.
+        goal: `(d,)` goal point.
+        goal_radius: `()` radius of the ball around the goal where the field decays to 0.
+        locate_tol: `()` slack allowed when testing that a point lies in a cell.
+        grid_lo: `(d,)` lower corner of the point-location grid.
+        grid_inv_h: `(d,)` inverse bucket size per axis.
+        grid_shape: `(d,)` int32 buckets per axis.
+        grid_strides: `(d,)` int32 row-major strides of the bucket index.
+        grid_cells: `(B, K)` int32 candidate cells per bucket, -1 padded.
+    """
+
+    normals: jax.Array
+    offsets: jax.Array
+    face_mask: jax.Array
+    face_weight: jax.Array
+    neighbor: jax.Array
+    face_slot: jax.Array
+    exit_face: jax.Array
+    cell_kind: jax.Array
+    goal: jax.Array
+    goal_radius: jax.Array
+    locate_tol: jax.Array
+    grid_lo: jax.Array
+    grid_inv_h: jax.Array
+    grid_shape: jax.Array
+    grid_strides: jax.Array
+    grid_cells: jax.Array
+
+    @property
+    def n_cells(self) -> int:
+        return self.normals.shape[0]
+
+    @property
+    def max_faces(self) -> int:
+        return self.normals.shape[1]
+
+    @property
+    def dim(self) -> int:
+        return self.normals.shape[2]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FieldParams:
+    """What tuning may move: the leaves `jax.grad` and optax see.
+
+    Attributes:
+        attractor: `(C, d)` the point p of each intermediate cell's field
+            `unit(p - x)` (the goal cell's row is unused: its field aims at the goal).
+        face_vectors: `(S, d)` constant face vector fields, one row per face slot.
+    """
+
+    attractor: jax.Array
+    face_vectors: jax.Array
+
+
+@dataclass(frozen=True, eq=False)
+class FieldInfo:
+    """Host-side metadata: never traced. Compares equal to any other FieldInfo of the
+    same dimension and cell count, so a tuned or reloaded field reuses compiled code."""
+
+    complex: Any = None
+    plan: Any = None
+    environment: Any = None
+    bounds: Any = None
+    build_seconds: dict = dc_field(default_factory=dict)
+    options: dict = dc_field(default_factory=dict)
+
+    def _key(self):
+        cx = self.complex
+        return (None if cx is None else (cx.dim, cx.n_cells))
+
+    def __eq__(self, other):
+        return isinstance(other, FieldInfo) and self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Field:
+    """A packed smooth feedback field: an immutable pytree.
+
+    `geometry` and `params` are pytrees of arrays; `info` is static host metadata
+    (the complex, the plan, the environment, build timings) for plotting and
+    reporting. Use `dataclasses.replace(field, params=new_params)` to swap
+    parameters (what tuning does).
+    """
+
+    geometry: FieldGeometry
+    params: FieldParams
+    info: FieldInfo = dc_field(default_factory=FieldInfo, metadata=dict(static=True))
+
+    @property
+    def dim(self) -> int:
+        return self.geometry.dim
+
+    @property
+    def n_cells(self) -> int:
+        return self.geometry.n_cells
+
+    @property
+    def goal(self) -> jax.Array:
+        return self.geometry.goal
+
+    @property
+    def dtype(self):
+        return self.geometry.normals.dtype
+
+    def replace(self, **changes) -> "Field":
+        return dataclasses.replace(self, **changes)
+
+
+def float_dtype():
+    """The default JAX float dtype: float64 when `jax_enable_x64` is on, else float32."""
+    return jnp.zeros((), dtype=float).dtype
