@@ -1,0 +1,812 @@
+"""The `Environment`: a validated, cleaned polygonal free space with a goal and starts.
+
+Everything in this module runs on the **host** (numpy + shapely). Nothing here is
+jitted or traced: the environment decides the geometry once, and the later
+stages (decomposition, packing) turn it into fixed-shape arrays for JAX.
+
+Maps are read from GeoJSON (`.geojson`/`.json`) or WKT (`.wkt`) files with
+[`load_environment`][jaxfield.load_environment]; one example map ships with the
+package ([`example_environment`][jaxfield.example_environment]).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import json
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import LinearRing, MultiPolygon, Point, Polygon, mapping, shape
+
+from ._errors import (
+    EmptyFreeSpaceError,
+    EnvironmentError,
+    EnvironmentFormatError,
+    GoalError,
+    InvalidGeometryError,
+    NonFiniteCoordinateError,
+    SelfIntersectionError,
+    StartError,
+)
+
+__all__ = ["Environment", "load_environment", "example_environment"]
+
+#: Relative tolerance: lengths below `TOL_REL * diameter` are treated as zero.
+TOL_REL = 1e-9
+#: Relative area below which a component (or hole) is a sliver: `AREA_REL * diameter**2`.
+AREA_REL = 1e-12
+#: Half size, relative to the diameter, of the square cut out where two rings touch.
+NOTCH_REL = 1e-6
+
+_ROLES = ("boundary", "obstacle", "goal", "starts")
+
+
+# --------------------------------------------------------------------------------------
+# validation helpers (host side)
+# --------------------------------------------------------------------------------------
+
+
+def _fmt(xy: Sequence[float]) -> str:
+    return f"({float(xy[0]):.12g}, {float(xy[1]):.12g})"
+
+
+def _check_finite(geom: Any, where: str) -> None:
+    """Raise `NonFiniteCoordinateError` naming the first NaN/inf coordinate of `geom`."""
+    parts = list(getattr(geom, "geoms", [geom]))
+    for k, poly in enumerate(parts):
+        if not isinstance(poly, Polygon):
+            continue
+        rings = [poly.exterior, *poly.interiors]
+        for i, ring in enumerate(rings):
+            xy = np.asarray(ring.coords, dtype=np.float64).reshape(-1, 2)
+            bad = ~np.isfinite(xy).all(axis=1)
+            if bad.any():
+                j = int(np.argmax(bad))
+                part = f"polygon {k}, " if len(parts) > 1 else ""
+                kind = "exterior ring" if i == 0 else f"hole {i - 1}"
+                raise NonFiniteCoordinateError(
+                    f"{where}: non-finite coordinate {_fmt(xy[j])} at vertex {j} of "
+                    f"{part}ring {i} ({kind})"
+                )
+
+
+def _check_polygon(poly: Polygon, where: str) -> None:
+    """Validate one input polygon ring by ring, so the error names the broken ring.
+
+    Raises `SelfIntersectionError` for a ring that crosses or touches itself or
+    another ring, `InvalidGeometryError` for any other invalidity.
+    """
+    if poly.is_empty:
+        raise InvalidGeometryError(f"{where}: the polygon is empty")
+    rings = [poly.exterior, *poly.interiors]
+    for i, ring in enumerate(rings):
+        kind = "exterior ring" if i == 0 else f"hole {i - 1}"
+        xy = np.asarray(ring.coords, dtype=np.float64)
+        distinct = np.unique(xy[:-1], axis=0) if len(xy) > 1 else xy
+        if len(distinct) < 3:
+            raise InvalidGeometryError(
+                f"{where}: ring {i} ({kind}) has {len(distinct)} distinct point(s); "
+                f"a ring needs at least 3 (first point {_fmt(xy[0])})"
+            )
+        if not shapely.is_simple(LinearRing(xy)):
+            alone = Polygon(xy)
+            reason = shapely.is_valid_reason(alone)
+            raise SelfIntersectionError(f"{where}: ring {i} ({kind}) is not simple: {reason}")
+        if abs(Polygon(xy).area) == 0.0:
+            raise InvalidGeometryError(f"{where}: ring {i} ({kind}) has zero area")
+    reason = shapely.is_valid_reason(poly)
+    if reason == "Valid Geometry":
+        return
+    if "Self-intersection" in reason:
+        raise SelfIntersectionError(f"{where}: rings cross or touch each other: {reason}")
+    raise InvalidGeometryError(f"{where}: invalid polygon: {reason}")
+
+
+def _check_areal(geom: Any, where: str) -> None:
+    """Finite coordinates and validity of each polygon of a Polygon/MultiPolygon input."""
+    if not isinstance(geom, (Polygon, MultiPolygon)):
+        raise InvalidGeometryError(
+            f"{where}: expected a Polygon or MultiPolygon, got {geom.geom_type}"
+        )
+    _check_finite(geom, where)
+    parts = list(geom.geoms) if isinstance(geom, MultiPolygon) else [geom]
+    for k, poly in enumerate(parts):
+        _check_polygon(poly, f"{where}, polygon {k}" if len(parts) > 1 else where)
+
+
+def _as_point(goal: Any, what: str, err: type[EnvironmentError]) -> np.ndarray:
+    arr = np.asarray(goal, dtype=np.float64)
+    if arr.shape != (2,):
+        raise err(f"{what} must be a pair (x, y), got an array of shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise NonFiniteCoordinateError(f"{what} has a non-finite coordinate {_fmt(arr)}")
+    return arr
+
+
+# --------------------------------------------------------------------------------------
+# cleaning (host side)
+# --------------------------------------------------------------------------------------
+
+
+def _clean_ring(xy: np.ndarray, tol: float) -> np.ndarray:
+    """Remove (near-)duplicate and (near-)collinear vertices of a closed ring.
+
+    `xy` is (n+1, 2) with xy[0] == xy[-1]; returns an open (m, 2) array, m may be < 3.
+    A vertex b between a and c is dropped when its distance to the chord ac is below
+    `tol` (this covers exact and nearly straight angles and zero-length edges); the
+    free space then moves by at most `tol`.
+    """
+    pts = [tuple(p) for p in xy[:-1]]
+    changed = True
+    while changed and len(pts) >= 3:
+        changed = False
+        arr = np.asarray(pts)
+        a = np.roll(arr, 1, axis=0)
+        c = np.roll(arr, -1, axis=0)
+        ac = c - a
+        ab = arr - a
+        lac = np.hypot(ac[:, 0], ac[:, 1])
+        cross = np.abs(ac[:, 0] * ab[:, 1] - ac[:, 1] * ab[:, 0])
+        # distance of b to the segment ac (clamped projection)
+        t = np.where(lac > 0, (ab * ac).sum(axis=1) / np.where(lac > 0, lac**2, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        d = np.hypot(*(arr - (a + t[:, None] * ac)).T)
+        d = np.where((t > 0) & (t < 1), cross / np.where(lac > 0, lac, 1.0), d)
+        # a zero-length edge ab: b is a duplicate of a
+        dup = np.hypot(ab[:, 0], ab[:, 1]) <= tol
+        flag = (d <= tol) | dup
+        if flag.any():
+            # drop flagged vertices that are not next to another dropped one, so that
+            # each removal is judged against its true neighbours; repeat until stable
+            keep = np.ones(len(pts), dtype=bool)
+            last = -2
+            for j in np.flatnonzero(flag):
+                if j - last > 1 and not (j == len(pts) - 1 and not keep[0]):
+                    keep[j] = False
+                    last = j
+            pts = [p for p, k in zip(pts, keep) if k]
+            changed = True
+    return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+
+def _clean_polygon(poly: Polygon, tol: float, min_area: float) -> Polygon | None:
+    ext = _clean_ring(np.asarray(poly.exterior.coords), tol)
+    if len(ext) < 3 or Polygon(ext).area < min_area:
+        return None
+    holes = []
+    for ring in poly.interiors:
+        h = _clean_ring(np.asarray(ring.coords), tol)
+        # a hole that collapses below the resolution is no obstacle at this tolerance
+        if len(h) >= 3 and Polygon(h).area >= min_area:
+            holes.append(h)
+    return Polygon(ext, holes)
+
+
+def _polygons(geom: Any) -> list[Polygon]:
+    if geom is None or geom.is_empty:
+        return []
+    if isinstance(geom, Polygon):
+        return [geom]
+    if hasattr(geom, "geoms"):
+        out: list[Polygon] = []
+        for g in geom.geoms:
+            out.extend(_polygons(g))
+        return out
+    return []  # points / lines of a collection carry no area
+
+
+def _touch_points(polys: list[Polygon], tol: float) -> list[np.ndarray]:
+    """Points where two different rings (of one polygon or of two components) meet."""
+    rings = []
+    for poly in polys:
+        rings.append(poly.exterior)
+        rings.extend(poly.interiors)
+    if len(rings) < 2:
+        return []
+    arr = np.array(rings, dtype=object)
+    tree = shapely.STRtree(arr)
+    left, right = tree.query(arr, predicate="dwithin", distance=tol)
+    pts = []
+    for i, j in zip(left, right):
+        if i < j:
+            line = shapely.shortest_line(arr[i], arr[j])
+            xy = np.asarray(line.coords)
+            pts.append(xy.mean(axis=0))
+    return pts
+
+
+def _clean(geom: Any, diameter: float) -> Polygon | MultiPolygon:
+    """Clean a valid areal geometry; see `Environment` for the policy."""
+    tol = TOL_REL * diameter
+    min_area = AREA_REL * diameter**2
+    geom = shapely.remove_repeated_points(geom, tol)
+    if not geom.is_valid:
+        geom = shapely.make_valid(geom)
+    polys = [p for p in (_clean_polygon(p, tol, min_area) for p in _polygons(geom)) if p]
+    out: Any = MultiPolygon(polys) if len(polys) != 1 else polys[0]
+    if not out.is_valid:
+        # removing a vertex within `tol` made two rings cross: let GEOS repair it
+        out = shapely.make_valid(out)
+        out = shapely.union_all(_polygons(out))
+    # Rings that touch at a point (a hole touching the exterior or another hole, two
+    # components sharing a vertex) are valid for shapely but make a triangulation
+    # degenerate. Cut a tiny square around each touch point out of the free space:
+    # the rings merge into one simple ring and the free space only shrinks.
+    for _ in range(8):
+        touches = _touch_points(_polygons(out), tol)
+        if not touches:
+            break
+        h = NOTCH_REL * diameter
+        cuts = shapely.union_all([shapely.box(x - h, y - h, x + h, y + h) for x, y in touches])
+        out = out.difference(cuts)
+        out = shapely.remove_repeated_points(out, tol)
+    polys = [p for p in _polygons(out) if p.area >= min_area]
+    polys = [p for p in (_clean_polygon(p, tol, min_area) for p in polys) if p]
+    if not polys:
+        return Polygon()
+    out = MultiPolygon(polys) if len(polys) > 1 else polys[0]
+    out = shapely.orient_polygons(out, exterior_cw=False)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# the Environment
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Environment:
+    """A validated polygonal free space in the plane, with an optional goal and starts.
+
+    Host-side object (numpy + shapely); it is **not** a JAX pytree and is never
+    jitted. It is immutable: [`with_goal`][jaxfield.Environment.with_goal],
+    [`with_starts`][jaxfield.Environment.with_starts] and
+    [`inflate`][jaxfield.Environment.inflate] return new environments, validated again.
+
+    **Arguments**
+
+    - `free`: the free space, a shapely `Polygon` or `MultiPolygon` (holes are obstacles).
+    - `goal`: `(x, y)` strictly inside the free space, or `None`.
+    - `starts`: `(N, 2)` array-like of start points, or `None`.
+
+    **Validation** (each error names the problem and where it is):
+
+    - NaN/inf coordinates: `NonFiniteCoordinateError`;
+    - a ring that crosses or touches itself: `SelfIntersectionError`; other invalid
+      polygons (too few points, hole outside shell...): `InvalidGeometryError`;
+    - nothing left of the free space: `EmptyFreeSpaceError`;
+    - goal outside the free space or closer than `tol` to its boundary: `GoalError`;
+    - a start outside the free space or in another component than the goal: `StartError`.
+
+    **Cleaning** (with `tol = 1e-9 * diameter`): repeated and near-duplicate vertices
+    are removed, and so are vertices closer than `tol` to the chord of their two
+    neighbours (straight or nearly straight angles); components and holes of area below
+    `1e-12 * diameter**2` are dropped; where two rings touch at a point (a hole touching
+    the exterior or another hole, components sharing a vertex), a square of half size
+    `1e-6 * diameter` around the point is removed from the free space so that every
+    ring is simple and disjoint from the others (the free space only shrinks there).
+    Exteriors are oriented counter-clockwise, holes clockwise. The result is valid.
+
+    **Attributes**
+
+    - `free`: the cleaned `Polygon` or `MultiPolygon`;
+    - `goal`: `np.ndarray` of shape `(2,)` (float64) or `None`;
+    - `starts`: `np.ndarray` of shape `(N, 2)` (float64) or `None`;
+    - `bounds`: `[[xmin, ymin], [xmax, ymax]]`; `diameter`: length of its diagonal;
+    - `dim`: always 2; `tol`: the length tolerance `1e-9 * diameter`;
+    - `components`: tuple of the connected components (Polygons) of `free`.
+    """
+
+    free: Polygon | MultiPolygon
+    goal: np.ndarray | None = None
+    starts: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        free = self.free
+        if not isinstance(free, (Polygon, MultiPolygon)):
+            raise InvalidGeometryError(
+                "free space: expected a shapely Polygon or MultiPolygon, got "
+                f"{type(free).__name__}"
+            )
+        if free.is_empty:
+            raise EmptyFreeSpaceError("the free space is empty")
+        _check_areal(free, "free space")
+        if not free.is_valid:
+            # each polygon is valid on its own, so the parts of the MultiPolygon overlap
+            raise InvalidGeometryError(
+                f"free space: invalid MultiPolygon: {shapely.is_valid_reason(free)}"
+            )
+        xmin, ymin, xmax, ymax = free.bounds
+        diameter = math.hypot(xmax - xmin, ymax - ymin)
+        free = _clean(free, diameter)
+        if free.is_empty or free.area <= AREA_REL * diameter**2:
+            raise EmptyFreeSpaceError(
+                "the free space is empty after removing slivers below "
+                f"{AREA_REL:g} * diameter**2"
+            )
+        if not free.is_valid:  # pragma: no cover - cleaning keeps validity
+            raise InvalidGeometryError(
+                f"free space: invalid after cleaning: {shapely.is_valid_reason(free)}"
+            )
+        xmin, ymin, xmax, ymax = free.bounds
+        diameter = math.hypot(xmax - xmin, ymax - ymin)
+        comps = tuple(free.geoms) if isinstance(free, MultiPolygon) else (free,)
+        for c in comps:
+            shapely.prepare(c)
+        shapely.prepare(free)
+        set_ = object.__setattr__
+        set_(self, "free", free)
+        set_(self, "bounds", np.array([[xmin, ymin], [xmax, ymax]], dtype=np.float64))
+        set_(self, "diameter", float(diameter))
+        set_(self, "tol", TOL_REL * float(diameter))
+        set_(self, "components", comps)
+        set_(self, "dim", 2)
+
+        goal = self.goal
+        goal_comp = None
+        if goal is not None:
+            goal = _as_point(goal, "goal", GoalError)
+            if not shapely.contains_xy(free, goal[0], goal[1]):
+                raise GoalError(f"goal {_fmt(goal)} is outside the free space")
+            d = float(shapely.distance(free.boundary, Point(goal)))
+            if d < self.tol:
+                raise GoalError(
+                    f"goal {_fmt(goal)} is on the free-space boundary (distance {d:.3g} "
+                    f"< tol {self.tol:.3g})"
+                )
+            goal_comp = int(self.component_index(goal[None])[0])
+            goal.setflags(write=False)
+        set_(self, "goal", goal)
+
+        starts = self.starts
+        if starts is not None:
+            starts = np.array(starts, dtype=np.float64)
+            if starts.ndim == 1 and starts.shape == (2,):
+                starts = starts[None]
+            if starts.ndim != 2 or starts.shape[1] != 2:
+                raise StartError(f"starts must have shape (N, 2), got {starts.shape}")
+            bad = ~np.isfinite(starts).all(axis=1)
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise NonFiniteCoordinateError(
+                    f"start {i} has a non-finite coordinate {_fmt(starts[i])}"
+                )
+            comp = self.component_index(starts)
+            if (comp < 0).any():
+                i = int(np.argmax(comp < 0))
+                raise StartError(f"start {i} {_fmt(starts[i])} is outside the free space")
+            if goal_comp is not None and (comp != goal_comp).any():
+                i = int(np.argmax(comp != goal_comp))
+                raise StartError(
+                    f"start {i} {_fmt(starts[i])} is in free-space component {comp[i]}, "
+                    f"but the goal is in component {goal_comp}: no path joins them"
+                )
+            starts.setflags(write=False)
+        set_(self, "starts", starts)
+
+    # dataclass fields set in __post_init__ (declared for type checkers and docs)
+    bounds: np.ndarray = dataclasses.field(init=False, repr=False)
+    diameter: float = dataclasses.field(init=False, repr=False)
+    tol: float = dataclasses.field(init=False, repr=False)
+    components: tuple[Polygon, ...] = dataclasses.field(init=False, repr=False)
+    dim: int = dataclasses.field(init=False, repr=False)
+
+    def __repr__(self) -> str:
+        n = len(self.components)
+        nv = int(shapely.get_num_coordinates(self.free))
+        goal = None if self.goal is None else _fmt(self.goal)
+        ns = 0 if self.starts is None else len(self.starts)
+        return (
+            f"Environment({n} component(s), {nv} vertices, area={self.free.area:.6g}, "
+            f"goal={goal}, {ns} start(s))"
+        )
+
+    # ----------------------------------------------------------------------------------
+    # queries
+    # ----------------------------------------------------------------------------------
+
+    def component_index(self, points: Any) -> np.ndarray:
+        """Index into `components` of the component strictly containing each point.
+
+        `points` has shape `(..., 2)`; returns an int array of shape `(...)`, `-1` for a
+        point outside the free space or on its boundary. Host side (shapely), not jitted.
+        """
+        pts = np.asarray(points, dtype=np.float64)
+        flat = pts.reshape(-1, 2)
+        out = np.full(len(flat), -1, dtype=np.int64)
+        for k, comp in enumerate(self.components):
+            inside = shapely.contains_xy(comp, flat[:, 0], flat[:, 1])
+            out[inside & (out < 0)] = k
+        return out.reshape(pts.shape[:-1])
+
+    def contains(self, points: Any) -> np.ndarray:
+        """Whether each point of `points` (shape `(..., 2)`) is strictly inside the free space.
+
+        Returns a bool array of shape `(...)`. Host side (shapely), not jitted.
+        """
+        pts = np.asarray(points, dtype=np.float64)
+        flat = pts.reshape(-1, 2)
+        return shapely.contains_xy(self.free, flat[:, 0], flat[:, 1]).reshape(pts.shape[:-1])
+
+    def distance_to_boundary(self, points: Any) -> np.ndarray:
+        """Euclidean distance of each point (shape `(..., 2)`) to the free-space boundary.
+
+        Host side (shapely), not jitted.
+        """
+        pts = np.asarray(points, dtype=np.float64)
+        flat = pts.reshape(-1, 2)
+        d = shapely.distance(self.free.boundary, shapely.points(flat))
+        return np.asarray(d, dtype=np.float64).reshape(pts.shape[:-1])
+
+    # ----------------------------------------------------------------------------------
+    # new environments
+    # ----------------------------------------------------------------------------------
+
+    def with_goal(self, goal: Any) -> Environment:
+        """A new environment with this free space and `goal` (validated again)."""
+        return Environment(self.free, goal, self.starts)
+
+    def with_starts(self, starts: Any) -> Environment:
+        """A new environment with this free space and goal and `starts` (validated again)."""
+        return Environment(self.free, self.goal, starts)
+
+    def inflate(self, radius: float, *, quad_segs: int = 8) -> Environment:
+        """The configuration space of a disc robot of `radius`: the free space eroded by it.
+
+        The result is **conservative**: it lies inside the exact erosion
+        `{x : dist(x, complement) >= radius}`, and this is *checked*, not assumed.
+        shapely's buffer places the vertices of each rounded join *on* the arc, so its
+        chords would cut into the true inflated obstacle. We first erode by the radius of
+        the circumscribed polygon, `r1 = radius / cos(pi / (4 * quad_segs))` (plus `4 * tol`
+        for the cleaning, which moves edges by at most `tol`). GEOS, however, splits a
+        join of angle `A` into `round(A / q)` chords (`q = pi / (2 * quad_segs)`), so a
+        chord may span up to `1.5 q` and dip below `radius`. We therefore measure the exact
+        clearance `d = distance(boundary(result), boundary(free))` (segment to segment,
+        exact up to rounding; since the result lies inside the free space this is its
+        smallest distance to the complement) and, if `d < radius`, erode again by
+        `r1 * radius / d` (chord distances scale linearly with the buffer distance). At
+        most `radius / cos(3 * pi / (8 * quad_segs))` is ever used: 1.1 % above `radius`
+        for `quad_segs=8`.
+
+        If the erosion splits the free space, every component is kept (a start must
+        still be in the goal's component). Host side (shapely), not jitted.
+
+        **Raises**: `EnvironmentError` (a `ValueError`) for a negative or non-finite
+        radius; `EmptyFreeSpaceError` if nothing is left; `GoalError` / `StartError`
+        if the goal / a start is within `radius` of an obstacle.
+        """
+        radius = float(radius)
+        if not math.isfinite(radius) or radius < 0.0:
+            raise EnvironmentError(f"inflation radius must be finite and >= 0, got {radius}")
+        if quad_segs < 1:
+            raise EnvironmentError(f"quad_segs must be >= 1, got {quad_segs}")
+        if radius == 0.0:
+            return self
+        r_eff = radius / math.cos(math.pi / (4 * quad_segs)) + 4.0 * self.tol
+        r_max = radius / math.cos(3.0 * math.pi / (8 * quad_segs)) + 8.0 * self.tol
+        for _ in range(4):
+            base = self._erode(radius, r_eff, quad_segs)
+            clearance = float(shapely.distance(base.free.boundary, self.free.boundary))
+            inside = bool(self.free.contains(base.free))
+            if inside and clearance >= radius:
+                break
+            # scale up so the worst chord clears `radius`, never beyond the analytic bound
+            r_eff = min(r_max, r_eff * radius / max(clearance, 1e-300) * (1 + 1e-12) + self.tol)
+        else:  # pragma: no cover - the analytic bound r_max always suffices
+            raise EnvironmentError(
+                f"inflate: could not build a conservative erosion by {radius:g} "
+                f"(clearance {clearance:.17g})"
+            )
+        goal = self.goal
+        if goal is not None:
+            if base.component_index(goal[None])[0] < 0 or (
+                base.distance_to_boundary(goal[None])[0] < base.tol
+            ):
+                d = float(self.distance_to_boundary(goal[None])[0])
+                raise GoalError(
+                    f"goal {_fmt(goal)} is within radius {radius:g} of an obstacle "
+                    f"(clearance {d:.6g})"
+                )
+        starts = self.starts
+        if starts is not None:
+            comp = base.component_index(starts)
+            bad = comp < 0
+            if bad.any():
+                i = int(np.argmax(bad))
+                d = float(self.distance_to_boundary(starts[i][None])[0])
+                raise StartError(
+                    f"start {i} {_fmt(starts[i])} is within radius {radius:g} of an "
+                    f"obstacle (clearance {d:.6g})"
+                )
+            if goal is not None:
+                gc = int(base.component_index(goal[None])[0])
+                if (comp != gc).any():
+                    i = int(np.argmax(comp != gc))
+                    raise StartError(
+                        f"start {i} {_fmt(starts[i])}: inflating by radius {radius:g} "
+                        "separates it from the goal's component"
+                    )
+        return Environment(base.free, goal, starts)
+
+    def _erode(self, radius: float, r_eff: float, quad_segs: int) -> Environment:
+        """The cleaned free space eroded by `r_eff` (no goal or starts). Host side."""
+        eroded = shapely.buffer(self.free, -r_eff, quad_segs=quad_segs, join_style="round")
+        polys = [p for p in _polygons(eroded) if p.area > AREA_REL * self.diameter**2]
+        if not polys:
+            raise EmptyFreeSpaceError(
+                f"inflating by radius {radius:g} leaves no free space (the widest free "
+                "disc is narrower)"
+            )
+        geom = MultiPolygon(polys) if len(polys) > 1 else polys[0]
+        if not geom.is_valid:  # pragma: no cover - GEOS buffers are valid
+            geom = shapely.union_all(_polygons(shapely.make_valid(geom)))
+        try:
+            return Environment(geom)
+        except EmptyFreeSpaceError as e:
+            raise EmptyFreeSpaceError(
+                f"inflating by radius {radius:g} leaves no free space ({e})"
+            ) from None
+
+    # ----------------------------------------------------------------------------------
+    # GeoJSON
+    # ----------------------------------------------------------------------------------
+
+    def to_geojson(self) -> dict:
+        """A GeoJSON FeatureCollection that
+        [`load_environment`][jaxfield.load_environment] reads back.
+
+        The free space is one `boundary` feature (a Polygon/MultiPolygon whose holes are
+        the obstacles), followed by a `goal` Point and a `starts` MultiPoint when present.
+        Host side, not jitted.
+        """
+
+        def plain(obj: Any) -> Any:
+            if isinstance(obj, (tuple, list)):
+                return [plain(o) for o in obj]
+            if isinstance(obj, dict):
+                return {k: plain(v) for k, v in obj.items()}
+            return obj
+
+        feats = [
+            {
+                "type": "Feature",
+                "properties": {"role": "boundary"},
+                "geometry": plain(mapping(self.free)),
+            }
+        ]
+        if self.goal is not None:
+            feats.append(
+                {
+                    "type": "Feature",
+                    "properties": {"role": "goal"},
+                    "geometry": {"type": "Point", "coordinates": self.goal.tolist()},
+                }
+            )
+        if self.starts is not None:
+            feats.append(
+                {
+                    "type": "Feature",
+                    "properties": {"role": "starts"},
+                    "geometry": {"type": "MultiPoint", "coordinates": self.starts.tolist()},
+                }
+            )
+        return {"type": "FeatureCollection", "features": feats}
+
+    @classmethod
+    def from_geojson(cls, obj: dict, *, source: str = "GeoJSON") -> Environment:
+        """Build an environment from a parsed GeoJSON object (see `load_environment`).
+
+        Host side, not jitted.
+        """
+        return _from_geojson(obj, source)
+
+
+# --------------------------------------------------------------------------------------
+# loading
+# --------------------------------------------------------------------------------------
+
+
+def _raw_coords_finite(coords: Any, where: str) -> None:
+    try:
+        arr = np.asarray(_flatten(coords), dtype=np.float64).reshape(-1, 2)
+    except (TypeError, ValueError):
+        raise EnvironmentFormatError(f"{where}: malformed coordinates") from None
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        j = int(np.argmax(bad))
+        raise NonFiniteCoordinateError(f"{where}: non-finite coordinate {_fmt(arr[j])}")
+
+
+def _flatten(coords: Any) -> list:
+    if isinstance(coords, (list, tuple)) and coords and isinstance(coords[0], (int, float)):
+        return [list(coords)[:2]]
+    out: list = []
+    for c in coords or []:
+        out.extend(_flatten(c))
+    return out
+
+
+def _parse_areal(geom: Any, where: str) -> Polygon | MultiPolygon:
+    if not isinstance(geom, dict) or geom.get("type") not in ("Polygon", "MultiPolygon"):
+        got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
+        raise EnvironmentFormatError(f"{where}: expected a Polygon or MultiPolygon, got {got}")
+    coords = geom.get("coordinates")
+    _raw_coords_finite(coords, where)
+    polys = [coords] if geom["type"] == "Polygon" else list(coords or [])
+    for k, poly in enumerate(polys):
+        for i, ring in enumerate(poly or []):
+            loc = f"{where}, polygon {k}" if geom["type"] == "MultiPolygon" else where
+            if len(ring) < 4:
+                raise InvalidGeometryError(
+                    f"{loc}: ring {i} has {len(ring)} positions; a closed ring needs >= 4"
+                )
+            if list(ring[0])[:2] != list(ring[-1])[:2]:
+                raise InvalidGeometryError(
+                    f"{loc}: ring {i} is not closed (first {_fmt(ring[0])} != last "
+                    f"{_fmt(ring[-1])})"
+                )
+    try:
+        g = shape(geom)
+    except Exception as e:  # shapely raises several kinds on malformed input
+        raise InvalidGeometryError(f"{where}: cannot build the geometry: {e}") from None
+    _check_areal(g, where)
+    return g
+
+
+def _parse_points(geom: Any, where: str, kinds: tuple[str, ...]) -> np.ndarray:
+    if not isinstance(geom, dict) or geom.get("type") not in kinds:
+        got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
+        raise EnvironmentFormatError(f"{where}: expected {' or '.join(kinds)}, got {got}")
+    try:
+        arr = np.asarray(geom["coordinates"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        raise EnvironmentFormatError(f"{where}: malformed coordinates") from None
+    arr = arr.reshape(-1, arr.shape[-1]) if arr.ndim else arr
+    if arr.ndim != 2 or arr.shape[1] < 2:
+        raise EnvironmentFormatError(f"{where}: malformed point coordinates")
+    arr = arr[:, :2]
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise NonFiniteCoordinateError(
+            f"{where}: non-finite coordinate {_fmt(arr[int(np.argmax(bad))])}"
+        )
+    return arr
+
+
+def _from_geojson(obj: Any, source: str) -> Environment:
+    if not isinstance(obj, dict) or "type" not in obj:
+        raise EnvironmentFormatError(f"{source}: not a GeoJSON object")
+    kind = obj["type"]
+    if kind in ("Polygon", "MultiPolygon"):
+        return Environment(_parse_areal(obj, f"{source}: geometry"))
+    if kind == "Feature":
+        role = (obj.get("properties") or {}).get("role")
+        if role is None:
+            return Environment(_parse_areal(obj.get("geometry"), f"{source}: feature"))
+        obj = {"type": "FeatureCollection", "features": [obj]}
+        kind = "FeatureCollection"
+    if kind != "FeatureCollection":
+        raise EnvironmentFormatError(
+            f"{source}: expected a FeatureCollection, Feature, Polygon or MultiPolygon, "
+            f"got {kind!r}"
+        )
+    feats = obj.get("features")
+    if not isinstance(feats, list):
+        raise EnvironmentFormatError(f"{source}: 'features' must be a list")
+    boundaries, obstacles, goals, starts = [], [], [], []
+    for i, feat in enumerate(feats):
+        where = f"{source}: feature {i}"
+        if not isinstance(feat, dict) or feat.get("type") != "Feature":
+            raise EnvironmentFormatError(f"{where} is not a GeoJSON Feature")
+        role = (feat.get("properties") or {}).get("role")
+        if role is None:
+            raise EnvironmentFormatError(
+                f"{where} has no properties.role (expected one of {', '.join(_ROLES)})"
+            )
+        where = f"{where} ({role})"
+        geom = feat.get("geometry")
+        if role == "boundary":
+            boundaries.append(_parse_areal(geom, where))
+        elif role == "obstacle":
+            obstacles.append(_parse_areal(geom, where))
+        elif role == "goal":
+            goals.append((i, _parse_points(geom, where, ("Point",))[0]))
+        elif role == "starts":
+            starts.append(_parse_points(geom, where, ("MultiPoint", "Point")))
+        else:
+            raise EnvironmentFormatError(
+                f"{source}: feature {i} has unknown role {role!r} (expected one of "
+                f"{', '.join(_ROLES)})"
+            )
+    if not boundaries:
+        raise EnvironmentFormatError(f"{source}: no feature with role 'boundary'")
+    if len(goals) > 1:
+        raise EnvironmentFormatError(
+            f"{source}: {len(goals)} goal features (features {[i for i, _ in goals]}); "
+            "expected at most one"
+        )
+    free = shapely.union_all(boundaries) if len(boundaries) > 1 else boundaries[0]
+    if obstacles:
+        free = free.difference(shapely.union_all(obstacles))
+    polys = _polygons(free)
+    if not polys:
+        raise EmptyFreeSpaceError(f"{source}: the obstacles cover the whole boundary")
+    free = MultiPolygon(polys) if len(polys) > 1 else polys[0]
+    goal = goals[0][1] if goals else None
+    st = np.concatenate(starts, axis=0) if starts else None
+    return Environment(free, goal, st)
+
+
+def load_environment(path: str | os.PathLike) -> Environment:
+    """Read an environment from a `.geojson`/`.json` or `.wkt` file.
+
+    **GeoJSON**: a FeatureCollection whose features carry `properties.role`:
+    `boundary` (Polygon/MultiPolygon; several are united), `obstacle`
+    (Polygon/MultiPolygon, may cross the boundary), `goal` (one Point) and `starts`
+    (MultiPoint or Point; several features are concatenated). The free space is the
+    union of the boundaries minus the union of the obstacles. A bare Polygon /
+    MultiPolygon geometry, or a Feature of one without a role, is the free space itself.
+
+    **WKT**: one Polygon or MultiPolygon, the free space.
+
+    Each input polygon is validated on its own, so errors name the feature (index and
+    role) and the ring. Host side, not jitted.
+
+    **Raises**: `EnvironmentFormatError` for a missing file, an unknown suffix,
+    unreadable JSON/WKT, a missing or unknown role; the validation errors of
+    [`Environment`][jaxfield.Environment] otherwise.
+    """
+    p = os.fspath(path)
+    suffix = os.path.splitext(p)[1].lower()
+    if suffix not in (".geojson", ".json", ".wkt"):
+        raise EnvironmentFormatError(
+            f"{p}: unknown map file suffix {suffix!r} (expected .geojson, .json or .wkt)"
+        )
+    try:
+        with open(p, encoding="utf-8") as f:
+            text = f.read()
+    except OSError as e:
+        raise EnvironmentFormatError(f"{p}: cannot read the file: {e.strerror or e}") from None
+    if suffix == ".wkt":
+        try:
+            geom = shapely.from_wkt(text.strip())
+        except Exception as e:  # GEOSException and friends
+            raise EnvironmentFormatError(f"{p}: unreadable WKT: {e}") from None
+        if geom is None or not isinstance(geom, (Polygon, MultiPolygon)):
+            got = "nothing" if geom is None else geom.geom_type
+            raise EnvironmentFormatError(f"{p}: expected a WKT Polygon or MultiPolygon, got {got}")
+        _check_areal(geom, f"{p}: geometry")
+        return Environment(geom)
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise EnvironmentFormatError(f"{p}: unreadable JSON: {e}") from None
+    return _from_geojson(obj, p)
+
+
+def example_environment(name: str = "office") -> Environment:
+    """One of the example maps packaged in `jaxfield/data/` (`"office"`: a 20 x 12 m floor).
+
+    Host side, not jitted.
+    """
+    data = importlib.resources.files("jaxfield").joinpath("data")
+    res = data.joinpath(f"{name}.geojson")
+    if not res.is_file():
+        names = sorted(
+            e.name.removesuffix(".geojson") for e in data.iterdir() if e.name.endswith(".geojson")
+        )
+        raise EnvironmentFormatError(
+            f"no example environment named {name!r} (available: {', '.join(names)})"
+        )
+    try:
+        obj = json.loads(res.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:  # pragma: no cover - the packaged data is checked
+        raise EnvironmentFormatError(
+            f"jaxfield/data/{name}.geojson: unreadable JSON: {e}"
+        ) from None
+    return _from_geojson(obj, f"jaxfield/data/{name}.geojson")
