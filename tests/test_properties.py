@@ -1,0 +1,99 @@
+"""Property tests (hypothesis) over random environments and all decompositions."""
+
+import numpy as np
+import shapely
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import jaxfield as jf
+
+
+@st.composite
+def environments(draw):
+    """A box minus a few random axis-aligned and rotated obstacles, goal in free space."""
+    n = draw(st.integers(1, 6))
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    box = shapely.box(0, 0, 10, 10)
+    obs = []
+    for _ in range(n):
+        c = rng.uniform(1, 9, 2)
+        w, h = rng.uniform(0.3, 2.0, 2)
+        o = shapely.box(c[0] - w, c[1] - h, c[0] + w, c[1] + h)
+        o = shapely.affinity.rotate(o, rng.uniform(0, 90))
+        obs.append(o)
+    free = box.difference(shapely.union_all(obs))
+    if free.geom_type == "MultiPolygon":
+        free = max(free.geoms, key=lambda g: g.area)
+    # a goal well inside the free space, off any vertex coordinate
+    for _ in range(1000):
+        g = rng.uniform(0.5, 9.5, 2)
+        if free.contains(shapely.Point(g)) and free.boundary.distance(shapely.Point(g)) > 0.2:
+            break
+    method = draw(st.sampled_from(["convex", "triangles", "trapezoids"]))
+    return jf.Environment(free=free, goal=tuple(g)), method, seed
+
+
+def crossing_faces(field):
+    plan = field.info.plan
+    return [(c, int(plan.exit_face[c]), int(plan.successor[c])) for c in np.flatnonzero(plan.exit_face >= 0)]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(environments())
+def test_field_properties_on_random_maps(case):
+    import jax
+
+    with jax.enable_x64(True):  # eps-close comparisons across faces of thin cells
+        _check_field_properties(*case)
+
+
+def _check_field_properties(env, method, seed):
+    field = jf.build_field(env, method=method)
+    cx = field.info.complex
+    rng = np.random.default_rng(seed)
+    # unit length away from the goal, NaN nowhere in free space
+    pts = []
+    for v in cx.vertices:
+        w = rng.dirichlet(np.ones(len(v)), size=3)
+        pts.append(w @ v)
+    pts = np.concatenate(pts)
+    vals = np.asarray(jf.evaluate(field, pts))
+    assert np.all(np.isfinite(vals))
+    far = np.linalg.norm(pts - env.goal, axis=1) > float(field.geometry.goal_radius) * 1.01
+    np.testing.assert_allclose(np.linalg.norm(vals[far], axis=1), 1.0, atol=1e-12)
+    # continuity across every face the plan crosses, and the face field on it
+    fv = np.asarray(field.params.face_vectors)
+    for c, j, m in crossing_faces(field):
+        a, b = cx.face_vertices[c][j]
+        n = cx.normals[c][j]
+        x = a + rng.uniform(0.2, 0.8) * (b - a)
+        eps = 1e-9
+        both = np.asarray(jf.evaluate(field, np.stack([x - eps * n, x + eps * n])))
+        np.testing.assert_allclose(both[0], both[1], atol=1e-6)
+        want = fv[int(field.geometry.face_slot[c, j])]
+        on = np.asarray(jf.evaluate(field, x[None], cells=[m]))[0]
+        np.testing.assert_allclose(on, want / np.linalg.norm(want), atol=1e-12)
+    # the field points into the free space on its boundary
+    for c in range(cx.n_cells):
+        for j in np.flatnonzero(cx.neighbors[c] < 0):
+            a, b = cx.face_vertices[c][j]
+            x = 0.5 * (a + b)
+            v = np.asarray(jf.evaluate(field, x[None], cells=[c]))[0]
+            assert v @ cx.normals[c][j] < 0
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(environments())
+def test_random_maps_converge(case):
+    env, method, seed = case
+    field = jf.build_field(env, method=method)
+    rng = np.random.default_rng(seed)
+    starts = []
+    while len(starts) < 40:
+        p = rng.uniform(0, 10, 2)
+        if env.free.contains(shapely.Point(p)) and env.free.boundary.distance(shapely.Point(p)) > 1e-2:
+            starts.append(p)
+    r = jf.rollout(field, np.array(starts), dt=0.02, steps=4000)
+    assert np.asarray(r.reached).all()
+    p = np.asarray(r.positions)
+    assert shapely.intersects_xy(env.free, p[..., 0], p[..., 1]).all()
