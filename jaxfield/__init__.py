@@ -22,6 +22,7 @@ from ._errors import (
     PlanError as PlanError,
     SelfIntersectionError as SelfIntersectionError,
     StartError as StartError,
+    UnreachableCellsWarning as UnreachableCellsWarning,
 )
 from ._env import (
     Environment as Environment,

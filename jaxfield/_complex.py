@@ -5,11 +5,16 @@ and what packing consumes; it is dimension-agnostic: each cell is an
 H-polytope `normals @ x <= offsets` with unit outward normals, plus its
 vertices, and each face knows the cell across it (-1 on the free-space
 boundary).
+
+Storage is flat (one row per face, one row per vertex, with per-cell start
+offsets) so that packing and planning are vectorised; the per-cell tuples
+(`normals[c]`, `vertices[c]`, ...) are views into it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -22,62 +27,123 @@ __all__ = ["CellComplex"]
 class CellComplex:
     """A face-to-face complex of convex cells in R^d (host side, not jitted).
 
-    Attributes:
-        normals: per cell, a `(F_c, d)` array of unit outward face normals.
-        offsets: per cell, a `(F_c,)` array; the cell is `normals @ x <= offsets`.
-        neighbors: per cell, a `(F_c,)` int array, the cell across each face or -1
-            where the face lies on the free-space boundary.
-        neighbor_faces: per cell, a `(F_c,)` int array, the index of the same face
-            in the neighbour's face list (-1 on the boundary).
-        vertices: per cell, a `(V_c, d)` array of its vertices. In 2-D they are
-            counter-clockwise and face `j` is the edge `vertices[j] -> vertices[j+1]`.
-        face_vertices: per cell, per face, a `(k, d)` array of that face's vertices.
+    Flat attributes (E faces in all, V vertices in all):
+        face_start: `(C+1,)` faces of cell c are rows `face_start[c]:face_start[c+1]`.
+        face_normal: `(E, d)` unit outward normals.
+        face_offset: `(E,)` the cell is `face_normal @ x <= face_offset` over its rows.
+        face_neighbor: `(E,)` cell across each face, -1 on the free-space boundary.
+        face_neighbor_face: `(E,)` local index of the same face in the neighbour (-1).
+        vertex_start: `(C+1,)` vertices of cell c are rows `vertex_start[c]:vertex_start[c+1]`.
+        vertex: `(V, d)` vertices; in 2-D counter-clockwise per cell, and face j of a
+            cell is the edge from its vertex j to vertex j+1.
         method: the name of the decomposition that produced the complex.
+
+    Per-cell views: `normals[c]`, `offsets[c]`, `neighbors[c]`, `neighbor_faces[c]`,
+    `vertices[c]`, and `face_vertices[c][j]` (the `(k, d)` vertices of one face).
     """
 
-    normals: tuple[np.ndarray, ...]
-    offsets: tuple[np.ndarray, ...]
-    neighbors: tuple[np.ndarray, ...]
-    neighbor_faces: tuple[np.ndarray, ...]
-    vertices: tuple[np.ndarray, ...]
-    face_vertices: tuple[tuple[np.ndarray, ...], ...]
+    face_start: np.ndarray
+    face_normal: np.ndarray
+    face_offset: np.ndarray
+    face_neighbor: np.ndarray
+    face_neighbor_face: np.ndarray
+    vertex_start: np.ndarray
+    vertex: np.ndarray
     method: str = "custom"
+    explicit_face_vertices: tuple | None = None  # n-D complexes give them; 2-D derives them
 
     # ------------------------------------------------------------------ basics
     @property
     def n_cells(self) -> int:
-        return len(self.normals)
+        return len(self.face_start) - 1
 
     @property
     def dim(self) -> int:
-        return int(self.normals[0].shape[1])
+        return int(self.face_normal.shape[1])
 
     @property
     def face_counts(self) -> np.ndarray:
-        return np.array([len(o) for o in self.offsets], dtype=np.int64)
+        return np.diff(self.face_start)
+
+    @cached_property
+    def face_cell(self) -> np.ndarray:
+        """`(E,)` the cell owning each face row."""
+        return np.repeat(np.arange(self.n_cells), self.face_counts)
+
+    @cached_property
+    def face_local(self) -> np.ndarray:
+        """`(E,)` the local index of each face row within its cell."""
+        return np.arange(len(self.face_offset)) - self.face_start[self.face_cell]
+
+    def _split(self, a, start):
+        return tuple(np.split(a, start[1:-1]))
+
+    @cached_property
+    def normals(self) -> tuple[np.ndarray, ...]:
+        return self._split(self.face_normal, self.face_start)
+
+    @cached_property
+    def offsets(self) -> tuple[np.ndarray, ...]:
+        return self._split(self.face_offset, self.face_start)
+
+    @cached_property
+    def neighbors(self) -> tuple[np.ndarray, ...]:
+        return self._split(self.face_neighbor, self.face_start)
+
+    @cached_property
+    def neighbor_faces(self) -> tuple[np.ndarray, ...]:
+        return self._split(self.face_neighbor_face, self.face_start)
+
+    @cached_property
+    def vertices(self) -> tuple[np.ndarray, ...]:
+        return self._split(self.vertex, self.vertex_start)
+
+    @cached_property
+    def face_vertices(self) -> tuple[tuple[np.ndarray, ...], ...]:
+        if self.explicit_face_vertices is not None:
+            return self.explicit_face_vertices
+        return tuple(
+            tuple(np.stack([v[j], v[(j + 1) % len(v)]]) for j in range(len(v))) for v in self.vertices
+        )
+
+    @cached_property
+    def face_centroids(self) -> np.ndarray:
+        """`(E, d)` the vertex average of each face (the midpoint of a 2-D edge)."""
+        if self.explicit_face_vertices is not None:
+            return np.stack([f.mean(0) for fs in self.explicit_face_vertices for f in fs])
+        return 0.5 * (self.vertex + self.vertex[self._next_vertex])
+
+    @cached_property
+    def _next_vertex(self) -> np.ndarray:
+        """2-D: row of the second end point of each face (face rows = vertex rows)."""
+        return self.vertex_start[self.face_cell] + (self.face_local + 1) % self.face_counts[self.face_cell]
+
+    def face_centroid(self, cell: int, face: int) -> np.ndarray:
+        return self.face_centroids[self.face_start[cell] + face]
 
     @property
     def bounds(self) -> np.ndarray:
         """`(2, d)` array: the lower and upper corner of all vertices."""
-        allv = np.concatenate(self.vertices)
-        return np.stack([allv.min(0), allv.max(0)])
+        return np.stack([self.vertex.min(0), self.vertex.max(0)])
 
-    @property
+    @cached_property
     def centroids(self) -> np.ndarray:
         """`(C, d)` vertex averages (inside each convex cell)."""
-        return np.stack([v.mean(0) for v in self.vertices])
+        counts = np.diff(self.vertex_start)
+        sums = np.add.reduceat(self.vertex, self.vertex_start[:-1], axis=0)
+        return sums / counts[:, None]
 
-    def face_centroid(self, cell: int, face: int) -> np.ndarray:
-        """The vertex average of one face (its midpoint for a 2-D edge)."""
-        return self.face_vertices[cell][face].mean(0)
+    def interior_faces(self):
+        """Unique interior faces as arrays `(cell, face, other_cell, other_face)`, cell < other."""
+        keep = self.face_neighbor > self.face_cell
+        return (self.face_cell[keep], self.face_local[keep], self.face_neighbor[keep],
+                self.face_neighbor_face[keep])
 
-    def cell_of_face_adjacency(self) -> list[tuple[int, int, int, int]]:
-        """Unique interior faces as `(cell, face, other_cell, other_face)`, cell < other_cell."""
-        out = []
-        for c, (nb, nf) in enumerate(zip(self.neighbors, self.neighbor_faces)):
-            for j in np.flatnonzero(nb > c):
-                out.append((c, int(j), int(nb[j]), int(nf[j])))
-        return out
+    def slack(self, points: np.ndarray) -> np.ndarray:
+        """`(N, C)` max over faces of `normal . x - offset` (<= 0 inside), vectorised."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        viol = p @ self.face_normal.T - self.face_offset  # (N, E)
+        return np.maximum.reduceat(viol, self.face_start[:-1], axis=1)
 
     def contains(self, points: np.ndarray, cell: int, tol: float = 0.0) -> np.ndarray:
         """Whether each of `points (N, d)` lies in `cell` (within `tol`)."""
@@ -90,62 +156,70 @@ class CellComplex:
             raise ValueError(f"polygons() needs a 2-D complex, this one is {self.dim}-D")
         import shapely
 
-        return [shapely.Polygon(v) for v in self.vertices]
+        owner = np.repeat(np.arange(self.n_cells), np.diff(self.vertex_start))
+        return list(shapely.polygons(shapely.linearrings(self.vertex, indices=owner)))
 
     # ------------------------------------------------------------ constructors
     @classmethod
     def from_polygons(cls, cells, *, method: str = "custom", check: bool = True) -> "CellComplex":
-        """Build a 2-D complex from strictly convex CCW vertex arrays.
+        """Build a 2-D complex from strictly convex CCW vertex arrays (vectorised).
 
         Adjacent cells must share whole edges with bitwise identical end points
         (what every jaxfield decomposition returns). An edge matched by no other
-        cell is free-space boundary. With `check`, a vertex of one cell lying
-        inside an edge of another (a T-junction) or an edge claimed by three
-        cells raises `DecompositionError` naming the cells.
+        cell is free-space boundary. An edge traversed twice in the same
+        direction (overlap) raises `DecompositionError`; with `check`, so does a
+        vertex of one cell lying inside a boundary edge of another (a T-junction).
         """
         polys = [np.asarray(c, dtype=np.float64) for c in cells]
         if not polys:
             raise DecompositionError("no cells: the free space decomposed into nothing")
-        normals, offsets, fverts = [], [], []
-        edge_owner: dict[tuple, tuple[int, int]] = {}
         for c, v in enumerate(polys):
             if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
                 raise DecompositionError(f"cell {c}: expected a (k>=3, 2) vertex array, got {v.shape}")
-            w = np.roll(v, -1, axis=0)
-            e = w - v
-            cross = e[:, 0] * np.roll(e[:, 1], -1) - e[:, 1] * np.roll(e[:, 0], -1)
-            if np.any(cross <= 0):
-                j = int(np.argmin(cross))
-                raise DecompositionError(
-                    f"cell {c} is not strictly convex and counter-clockwise at vertex "
-                    f"{(j + 1) % len(v)} ({v[(j + 1) % len(v)].tolist()})"
-                )
-            n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-            n /= np.linalg.norm(n, axis=1, keepdims=True)
-            normals.append(n)
-            offsets.append(np.einsum("fd,fd->f", n, v))
-            fverts.append(tuple(np.stack([v[j], w[j]]) for j in range(len(v))))
-            for j in range(len(v)):
-                key = (tuple(v[j]), tuple(w[j]))
-                if key in edge_owner:
-                    raise DecompositionError(
-                        f"cells {edge_owner[key][0]} and {c} both traverse edge {list(key)} "
-                        "in the same direction: they overlap"
-                    )
-                edge_owner[key] = (c, j)
-        neighbors = [np.full(len(v), -1, dtype=np.int64) for v in polys]
-        nfaces = [np.full(len(v), -1, dtype=np.int64) for v in polys]
-        for (a, b), (c, j) in edge_owner.items():
-            other = edge_owner.get((b, a))
-            if other is not None:
-                neighbors[c][j], nfaces[c][j] = other
+        counts = np.array([len(v) for v in polys])
+        start = np.concatenate([[0], np.cumsum(counts)])
+        vert = np.concatenate(polys)
+        cell = np.repeat(np.arange(len(polys)), counts)
+        local = np.arange(len(vert)) - start[cell]
+        nxt = start[cell] + (local + 1) % counts[cell]
+        e = vert[nxt] - vert
+        e_next = e[nxt]
+        cross = e[:, 0] * e_next[:, 1] - e[:, 1] * e_next[:, 0]
+        if np.any(cross <= 0):
+            k = int(np.argmin(cross))
+            raise DecompositionError(
+                f"cell {cell[k]} is not strictly convex and counter-clockwise at vertex "
+                f"{(local[k] + 1) % counts[cell[k]]} ({vert[nxt[k]].tolist()})"
+            )
+        n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        off = np.einsum("fd,fd->f", n, vert)
+        # match each directed edge (a -> b) with a reversed one (b -> a), bitwise
+        fwd = np.ascontiguousarray(np.concatenate([vert, vert[nxt]], axis=1))
+        rev = np.ascontiguousarray(np.concatenate([vert[nxt], vert], axis=1))
+        key = np.dtype((np.void, fwd.dtype.itemsize * 4))
+        kf, kr = fwd.view(key).ravel(), rev.view(key).ravel()
+        uniq, first, cnt = np.unique(kf, return_index=True, return_counts=True)
+        if np.any(cnt > 1):
+            dup = np.flatnonzero(kf == uniq[np.argmax(cnt > 1)])
+            raise DecompositionError(
+                f"cells {sorted(set(cell[dup].tolist()))} traverse edge "
+                f"{fwd[dup[0]].reshape(2, 2).tolist()} in the same direction: they overlap"
+            )
+        pos = np.searchsorted(uniq, kr)
+        pos = np.minimum(pos, len(uniq) - 1)
+        hit = uniq[pos] == kr
+        other = np.where(hit, first[pos], -1)
+        neighbor = np.where(hit, cell[np.maximum(other, 0)], -1)
+        neighbor_face = np.where(hit, local[np.maximum(other, 0)], -1)
         cx = cls(
-            normals=tuple(normals),
-            offsets=tuple(offsets),
-            neighbors=tuple(neighbors),
-            neighbor_faces=tuple(nfaces),
-            vertices=tuple(polys),
-            face_vertices=tuple(fverts),
+            face_start=start,
+            face_normal=n,
+            face_offset=off,
+            face_neighbor=neighbor,
+            face_neighbor_face=neighbor_face,
+            vertex_start=start.copy(),
+            vertex=vert,
             method=method,
         )
         if check:
@@ -153,23 +227,28 @@ class CellComplex:
         return cx
 
     def _check_no_t_junctions(self) -> None:
-        """Refuse a vertex lying strictly inside a boundary-marked edge of another cell."""
-        from scipy.spatial import cKDTree
+        """Refuse a vertex lying strictly inside a boundary-marked edge (2-D)."""
+        import shapely
 
-        allv = np.concatenate(self.vertices)
-        owner = np.concatenate([np.full(len(v), c) for c, v in enumerate(self.vertices)])
-        scale = float(np.ptp(allv, axis=0).max()) or 1.0
-        tree = cKDTree(allv)
-        for c, (nb, fv) in enumerate(zip(self.neighbors, self.face_vertices)):
-            for j in np.flatnonzero(nb < 0):
-                a, b = fv[j]
-                mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a)
-                for k in tree.query_ball_point(mid, half * (1 - 1e-9)):
-                    p = allv[k]
-                    t = np.dot(p - a, b - a) / np.dot(b - a, b - a)
-                    off = abs((b - a)[0] * (p - a)[1] - (b - a)[1] * (p - a)[0]) / (2 * half)
-                    if 1e-9 < t < 1 - 1e-9 and off <= 1e-9 * scale:
-                        raise DecompositionError(
-                            f"T-junction: vertex {p.tolist()} of cell {owner[k]} lies inside "
-                            f"face {j} of cell {c}; adjacent cells must share whole faces"
-                        )
+        b = np.flatnonzero(self.face_neighbor < 0)
+        if len(b) == 0:
+            return
+        a, z = self.vertex[b], self.vertex[self._next_vertex[b]]
+        scale = float(np.ptp(self.vertex, axis=0).max()) or 1.0
+        tol = 1e-9 * scale
+        tree = shapely.STRtree(shapely.linestrings(np.stack([a, z], axis=1)))
+        pi, ei = tree.query(shapely.points(self.vertex), predicate="dwithin", distance=tol)
+        if len(pi) == 0:
+            return
+        p, a, z = self.vertex[pi], a[ei], z[ei]
+        d = z - a
+        t = np.einsum("kd,kd->k", p - a, d) / np.einsum("kd,kd->k", d, d)
+        bad = (t > 1e-9) & (t < 1 - 1e-9)
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            owner = np.repeat(np.arange(self.n_cells), np.diff(self.vertex_start))
+            raise DecompositionError(
+                f"T-junction: vertex {p[k].tolist()} of cell {owner[pi[k]]} lies inside face "
+                f"{self.face_local[b[ei[k]]]} of cell {self.face_cell[b[ei[k]]]}; adjacent "
+                "cells must share whole faces"
+            )

@@ -19,6 +19,7 @@ __all__ = [
     "DecompositionError",
     "PlanError",
     "FieldFileError",
+    "UnreachableCellsWarning",
 ]
 
 
@@ -68,3 +69,7 @@ class PlanError(JaxfieldError):
 
 class FieldFileError(JaxfieldError):
     """A saved field file is corrupt or of another format version."""
+
+
+class UnreachableCellsWarning(UserWarning):
+    """Some cells are not connected to the goal; the field is NaN there."""

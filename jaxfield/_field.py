@@ -8,13 +8,14 @@ compiled once per shape and dtype.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import jax
 import jax.numpy as jnp
 
 from ._complex import CellComplex
-from ._errors import GoalError, PlanError
+from ._errors import GoalError, PlanError, UnreachableCellsWarning
 from ._kernel import vector_at
 from ._locate import locate_point
 from ._pack import pack
@@ -91,6 +92,13 @@ def build_field(
     except PlanError as e:
         raise GoalError(str(e)) from None
     seconds["plan"] = time.perf_counter() - t0
+    if pl.n_unreachable:
+        warnings.warn(
+            f"{pl.n_unreachable} of {cx.n_cells} cells are not connected to the goal's cell; "
+            "the field is NaN there",
+            UnreachableCellsWarning,
+            stacklevel=2,
+        )
     return pack(
         cx,
         pl,

@@ -31,7 +31,7 @@ def round_faces(f: int) -> int:
 
 
 def _face_slots(cx: CellComplex, plan: Plan):
-    """Assign one parameter row per face vector field.
+    """Assign one parameter row per face vector field (vectorised over face rows).
 
     A face the plan crosses (the exit face of one of its two cells) gets ONE row
     shared by both cells, pointing out of the cell that exits through it: the
@@ -40,29 +40,20 @@ def _face_slots(cx: CellComplex, plan: Plan):
     per side pointing into that side's cell (Definition 3 asks both cells for an
     inward face field there, which one shared vector cannot be; no integral
     curve reaches such a face, both sides flow away from it).
-    Returns (slot per cell per face, initial vectors (S, d), shared (S,) bool).
+    Returns (slot per face row (E,), initial vectors (S, d), shared (S,) bool).
     """
-    slots = [np.full(len(o), -1, dtype=np.int64) for o in cx.offsets]
-    vectors, shared = [], []
-    for c in range(cx.n_cells):
-        for j in range(len(cx.offsets[c])):
-            if slots[c][j] >= 0:
-                continue
-            n = cx.normals[c][j]
-            m = int(cx.neighbors[c][j])
-            mj = int(cx.neighbor_faces[c][j])
-            if m >= 0 and plan.exit_face[c] == j:
-                vec, share = n, True  # c exits here: outward of c = inward of m
-            elif m >= 0 and plan.exit_face[m] == mj:
-                vec, share = -n, True  # m exits into c
-            else:
-                vec, share = -n, False
-            slots[c][j] = len(vectors)
-            if share:
-                slots[m][mj] = len(vectors)
-            vectors.append(vec)
-            shared.append(share)
-    return slots, np.array(vectors), np.array(shared)
+    c, j = cx.face_cell, cx.face_local
+    m, mj = cx.face_neighbor, cx.face_neighbor_face
+    exits_here = plan.exit_face[c] == j
+    enters_here = (m >= 0) & (plan.exit_face[np.maximum(m, 0)] == mj)
+    crossing = exits_here | enters_here
+    partner = np.where(m >= 0, cx.face_start[np.maximum(m, 0)] + mj, -1)
+    rows = np.arange(len(c))
+    rep = np.where(crossing & (m < c), partner, rows)  # both sides name the lower cell's row
+    reps, slot = np.unique(rep, return_inverse=True)
+    sign = np.where(exits_here[reps], 1.0, -1.0)  # out of the exiting cell, else inward
+    vectors = sign[:, None] * cx.face_normal[reps]
+    return slot, vectors, crossing[reps]
 
 
 def default_face_vectors(cx: CellComplex, plan: Plan) -> np.ndarray:
@@ -74,8 +65,8 @@ def default_attractors(cx: CellComplex, plan: Plan) -> np.ndarray:
     """Attractor p of each cell: the centroid of its exit face (goal for the goal
     cell, the cell centroid where unreachable)."""
     att = cx.centroids.copy()
-    for c in np.flatnonzero(plan.exit_face >= 0):
-        att[c] = cx.face_centroid(c, int(plan.exit_face[c]))
+    c = np.flatnonzero(plan.exit_face >= 0)
+    att[c] = cx.face_centroids[cx.face_start[c] + plan.exit_face[c]]
     att[plan.goal_cell] = plan.goal
     return att
 
@@ -100,21 +91,20 @@ def pack(
     dtype = float_dtype() if dtype is None else dtype
     n_cells, d = cx.n_cells, cx.dim
     F = round_faces(cx.face_counts.max())
+    fc, fl = cx.face_cell, cx.face_local
     normals = np.zeros((n_cells, F, d))
     offsets = np.ones((n_cells, F))
     mask = np.zeros((n_cells, F), dtype=bool)
     weight = np.zeros((n_cells, F))
     neighbor = np.full((n_cells, F), -1, dtype=np.int64)
     slot = np.zeros((n_cells, F), dtype=np.int64)
-    slots, vectors, _ = _face_slots(cx, plan)
-    for c in range(n_cells):
-        k = len(cx.offsets[c])
-        normals[c, :k] = cx.normals[c]
-        offsets[c, :k] = cx.offsets[c]
-        mask[c, :k] = True
-        weight[c, :k] = 1.0
-        neighbor[c, :k] = cx.neighbors[c]
-        slot[c, :k] = slots[c]
+    face_slot, vectors, _ = _face_slots(cx, plan)
+    normals[fc, fl] = cx.face_normal
+    offsets[fc, fl] = cx.face_offset
+    mask[fc, fl] = True
+    weight[fc, fl] = 1.0
+    neighbor[fc, fl] = cx.face_neighbor
+    slot[fc, fl] = face_slot
     g, goal = plan.goal_cell, plan.goal
     gd = cx.offsets[g] - cx.normals[g] @ goal
     if np.any(gd <= 0):

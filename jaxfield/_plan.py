@@ -52,8 +52,7 @@ class Plan:
 
 def find_cell(cx: CellComplex, point: np.ndarray, tol: float = 0.0) -> int:
     """Index of the cell whose interior margin at `point` is largest, or -1 (host side)."""
-    p = np.asarray(point, dtype=np.float64)
-    slack = np.array([np.max(n @ p - o) for n, o in zip(cx.normals, cx.offsets)])
+    slack = cx.slack(np.asarray(point, dtype=np.float64).reshape(1, -1))[0]
     c = int(np.argmin(slack))
     return c if slack[c] <= tol else -1
 
@@ -77,14 +76,13 @@ def make_plan(cx: CellComplex, goal, method: str = "dijkstra") -> Plan:
     n_cells = cx.n_cells
     centres = cx.centroids.copy()
     centres[g] = goal
-    rows, cols, weights, faces = [], [], [], []
-    for a, fa, b, fb in cx.cell_of_face_adjacency():
-        m = cx.face_centroid(a, fa)
-        w = np.linalg.norm(centres[a] - m) + np.linalg.norm(m - centres[b])
-        rows += [a, b]
-        cols += [b, a]
-        weights += [max(w, 1e-300)] * 2  # csgraph drops explicit zeros
-        faces += [fa, fb]
+    a, fa, b, fb = cx.interior_faces()
+    mid = cx.face_centroids[cx.face_start[a] + fa]
+    w = np.linalg.norm(centres[a] - mid, axis=1) + np.linalg.norm(mid - centres[b], axis=1)
+    w = np.maximum(w, 1e-300)  # csgraph drops explicit zeros
+    rows, cols, weights = np.concatenate([a, b]), np.concatenate([b, a]), np.concatenate([w, w])
+    if method == "bfs":
+        weights = np.ones_like(weights)
     graph = sp.csr_matrix((weights, (rows, cols)), shape=(n_cells, n_cells))
     if method == "bfs":
         order, pred = csgraph.breadth_first_order(
@@ -100,9 +98,9 @@ def make_plan(cx: CellComplex, goal, method: str = "dijkstra") -> Plan:
     successor[g] = -1
     reachable = np.isfinite(cost)
     exit_face = np.full(n_cells, -1, dtype=np.int64)
-    for c in np.flatnonzero(successor >= 0):
-        j = np.flatnonzero(cx.neighbors[c] == successor[c])
-        exit_face[c] = int(j[0])
+    fc = cx.face_cell
+    crossing = (successor[fc] >= 0) & (cx.face_neighbor == successor[fc])
+    exit_face[fc[crossing]] = cx.face_local[crossing]
     return Plan(
         goal=goal,
         goal_cell=g,

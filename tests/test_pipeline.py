@@ -123,7 +123,8 @@ def test_unreachable_component_is_nan():
     box = shapely.box(0, 0, 4, 4)
     island = shapely.box(6, 0, 8, 2)
     env = jf.Environment(free=shapely.MultiPolygon([box, island]), goal=(1.3, 1.7))
-    field = jf.build_field(env)
+    with pytest.warns(jf.UnreachableCellsWarning, match="not connected"):
+        field = jf.build_field(env)
     assert field.info.plan.n_unreachable >= 1
     v = np.asarray(jf.evaluate(field, np.array([[7.1, 1.1], [2.1, 2.2]])))
     assert np.all(np.isnan(v[0])) and np.all(np.isfinite(v[1]))
