@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from ._complex import CellComplex
 from ._errors import GoalError, PlanError, UnreachableCellsWarning
 from ._kernel import vector_at
-from ._locate import locate_point
+from ._locate import locate_points
 from ._pack import pack
 from ._plan import make_plan
 from ._types import Field
@@ -123,7 +123,7 @@ def _points(field: Field, points):
 
 @jax.jit
 def _locate(field: Field, points):
-    return jax.vmap(locate_point, in_axes=(None, 0))(field.geometry, points)
+    return locate_points(field.geometry, points)
 
 
 @jax.jit
@@ -135,7 +135,7 @@ def _evaluate_cells(field: Field, points, cells):
 
 @jax.jit
 def _evaluate(field: Field, points):
-    cells = jax.vmap(locate_point, in_axes=(None, 0))(field.geometry, points)
+    cells = locate_points(field.geometry, points)
     return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(
         field.geometry, field.params, points, cells
     )

@@ -37,14 +37,19 @@ __all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at", "cell_slac
 def bump(s):
     """The C-infinity step b(s): 0 for s <= 0, 1 for s >= 1, smooth between.
 
-    b = lambda(s) / (lambda(s) + lambda(1-s)) = sigmoid(log lambda(s) - log lambda(1-s)),
-    log lambda(t) = -1/t - log t; the sigmoid form never overflows.
+    b = lambda(s) / (lambda(s) + lambda(1-s)) = 1 / (1 + (s/u) exp((u - s) / (s u))),
+    u = 1 - s: one exp, no log. Where the exponent passes +-80, b is within
+    1e-33 of 0 or 1 (as are its derivatives) and is set to exactly 0 or 1, so
+    nothing overflows and b stays monotone.
     """
     inside = (s > 0) & (s < 1)
     t = jnp.where(inside, s, 0.5)
     u = 1 - t
-    z = (-1 / t - jnp.log(t)) - (-1 / u - jnp.log(u))
-    return jnp.where(inside, jax.nn.sigmoid(z), jnp.where(s >= 1, 1.0, 0.0).astype(s.dtype))
+    z = (u - t) / (t * u)
+    mid = inside & (jnp.abs(z) < 80.0)
+    zs = jnp.where(mid, z, 0.0)
+    one = jnp.where((s >= 1) | (inside & (z <= -80.0)), 1.0, 0.0)
+    return jnp.where(mid, 1 / (1 + (t / u) * jnp.exp(zs)), one.astype(s.dtype))
 
 
 def unit(v, eps=None):
@@ -59,8 +64,9 @@ def bump_parameter(rho, mask):
     """(region index i, s) from face distances `rho (F,)` and the real-face `mask (F,)`."""
     big = jnp.asarray(jnp.finfo(rho.dtype).max, rho.dtype)
     rho = jnp.maximum(rho, 0.0)  # a point a rounding error outside its cell sits on the face
-    i = jnp.argmin(jnp.where(mask, rho, big))
-    ri = rho[i]
+    masked = jnp.where(mask, rho, big)
+    i = jnp.argmin(masked)
+    ri = jnp.min(masked)  # = rho[i], without a dependent gather
     num = rho - ri
     den = rho + ri
     use = mask & (jnp.arange(rho.shape[0]) != i)

@@ -13,22 +13,30 @@ Points on shared faces and vertices therefore get a deterministic cell.
 from __future__ import annotations
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from ._complex import CellComplex
 from ._kernel import slack_at
 from ._types import FieldGeometry
 
-__all__ = ["build_grid", "locate_point", "walk_point", "best_of"]
+__all__ = ["build_grid", "locate_point", "locate_points", "walk_point", "best_of"]
 
 
-def build_grid(cx: CellComplex, buckets_per_cell: float = 2.0, max_buckets: int = 1 << 22):
+def build_grid(
+    cx: CellComplex, buckets_per_cell: float = 2.0, max_buckets: int = 1 << 22, miss: float = 0.1
+):
     """Bucket grid over the complex's bounding box (host side, not jitted).
 
     About `buckets_per_cell * C` buckets, square-ish; each bucket lists every
     cell that meets it (exact polygon/box test in 2-D via shapely's STRtree,
-    bounding boxes in higher dimensions). Returns a dict of numpy arrays:
-    lo (d,), inv_h (d,), shape (d,), strides (d,), cells (B, K).
+    bounding boxes in higher dimensions), the cell sharing most area first.
+    A few buckets (around a vertex where many cells meet) hold far more cells
+    than the rest, so the lists are split: `cells (B, K0)` holds the first K0,
+    chosen so that they cover all but a fraction `miss` of the area, and
+    `overflow (B, K - K0)` the rest, searched only for the points the first
+    columns missed. Returns a dict of numpy arrays: lo (d,), inv_h (d,),
+    shape (d,), strides (d,), cells (B, K0), overflow (B, K - K0).
     """
     d = cx.dim
     lo, hi = cx.bounds
@@ -62,15 +70,32 @@ def build_grid(cx: CellComplex, buckets_per_cell: float = 2.0, max_buckets: int 
             pairs_b.append(idx)
             pairs_c.append(np.full(len(idx), c))
         bucket, cidx = np.concatenate(pairs_b), np.concatenate(pairs_c)
-    order = np.lexsort((cidx, bucket))
-    bucket, cidx = bucket[order], cidx[order]
+    # weight each (bucket, cell) pair by the volume where the bucket meets the
+    # cell's bounding box (exact polygon intersections cost more than the whole
+    # build), and list each bucket's cells largest share first
+    vmin = np.minimum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
+    vmax = np.maximum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
+    bcoord = np.stack(np.unravel_index(bucket, tuple(shape)), axis=1)
+    blo = lo + bcoord * h_axis
+    share = np.prod(
+        np.clip(np.minimum(blo + h_axis, vmax[cidx]) - np.maximum(blo, vmin[cidx]), 0, None), axis=1
+    )
+    order = np.lexsort((cidx, -share, bucket))
+    bucket, cidx, share = bucket[order], cidx[order], share[order]
     counts = np.bincount(bucket, minlength=n_buckets)
     k = max(1, int(counts.max()) if len(counts) else 1)
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     pos = np.arange(len(bucket)) - start[bucket]
     cells = np.full((n_buckets, k), -1, dtype=np.int64)
     cells[bucket, pos] = cidx
-    return dict(lo=lo, inv_h=1.0 / h_axis, shape=shape, strides=strides, cells=cells)
+    # primary width: the fewest columns whose cells hold all but `miss` of the area
+    k0 = k
+    total = share.sum()
+    if total > 0 and k > 1:
+        tail = np.array([share[pos >= j].sum() for j in range(1, k + 1)]) / total
+        k0 = int(np.argmax(tail <= miss)) + 1
+    return dict(lo=lo, inv_h=1.0 / h_axis, shape=shape, strides=strides,
+                cells=cells[:, :k0], overflow=cells[:, k0:])
 
 
 def best_of(geom: FieldGeometry, x, candidates):
@@ -86,12 +111,49 @@ def best_of(geom: FieldGeometry, x, candidates):
     return jnp.where(inside, candidates[k], -1).astype(jnp.int32)
 
 
-def locate_point(geom: FieldGeometry, x):
-    """Cell id of one point via the bucket grid; -1 outside the free space."""
+def _bucket_row(geom: FieldGeometry, x):
     b = jnp.floor((x - geom.grid_lo) * geom.grid_inv_h).astype(jnp.int32)
     b = jnp.clip(b, 0, geom.grid_shape - 1)
-    row = jnp.sum(b * geom.grid_strides)
-    return best_of(geom, x, geom.grid_cells[row])
+    return jnp.sum(b * geom.grid_strides)
+
+
+def locate_point(geom: FieldGeometry, x):
+    """Cell id of one point via the bucket grid (all columns); -1 outside the free space."""
+    row = _bucket_row(geom, x)
+    cand = jnp.concatenate([geom.grid_cells[row], geom.grid_overflow[row]])
+    return best_of(geom, x, cand)
+
+
+def locate_points(geom: FieldGeometry, points):
+    """Cell ids of `points (N, d)`: the primary columns for every point, then the
+    overflow columns only for the points they missed, gathered into fixed-size
+    chunks (a `while_loop` over chunks; typically one). Same answers as
+    `vmap(locate_point)` except that on a face shared by a primary and an
+    overflow candidate the primary one wins."""
+    rows = jax.vmap(_bucket_row, in_axes=(None, 0))(geom, points)
+    found = jax.vmap(best_of, in_axes=(None, 0, 0))(geom, points, geom.grid_cells[rows])
+    k1 = geom.grid_overflow.shape[1]
+    if k1 == 0:
+        return found
+    n = points.shape[0]
+    chunk = int(min(n, max(64, n // 16)))
+    miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
+
+    def more(state):
+        return jnp.any(state[1])
+
+    def body(state):
+        found, miss = state
+        (idx,) = jnp.nonzero(miss, size=chunk, fill_value=0)
+        real = jnp.arange(chunk) < jnp.sum(miss)
+        got = jax.vmap(best_of, in_axes=(None, 0, 0))(
+            geom, points[idx], geom.grid_overflow[rows[idx]]
+        )
+        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
+        return found.at[idx].set(got, mode="drop"), miss.at[idx].set(False, mode="drop")
+
+    found, _ = jax.lax.while_loop(more, body, (found, miss))
+    return found
 
 
 def walk_point(geom: FieldGeometry, x, c):

@@ -144,6 +144,7 @@ def pack(
         grid_shape=i(grid["shape"]),
         grid_strides=i(grid["strides"]),
         grid_cells=i(grid["cells"]),
+        grid_overflow=i(grid["overflow"]),
     )
     params = FieldParams(attractor=f(default_attractors(cx, plan)), face_vectors=f(vectors))
     seconds = dict(build_seconds or {})

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from ._kernel import vector_at
-from ._locate import locate_point, walk_point
+from ._locate import locate_points, walk_point
 from ._types import Field
 
 __all__ = ["Rollout", "rollout"]
@@ -59,7 +59,7 @@ def _track(geom, points, cells):
     lost = (walked < 0) & jnp.all(jnp.isfinite(points), axis=1)
     found = jax.lax.cond(
         jnp.any(lost),
-        lambda: jnp.where(lost, jax.vmap(locate_point, in_axes=(None, 0))(geom, points), walked),
+        lambda: jnp.where(lost, locate_points(geom, points), walked),
         lambda: walked,
     )
     return found, walked >= 0
@@ -123,7 +123,7 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64)):
 @partial(jax.jit, static_argnames=("steps", "save_every", "stop_when_done"))
 def _rollout(field, starts, dt, goal_tol, steps, save_every, stop_when_done):
     geom, params = field.geometry, field.params
-    c0 = jax.vmap(locate_point, in_axes=(None, 0))(geom, starts)
+    c0 = locate_points(geom, starts)
     d0 = jnp.linalg.norm(starts - geom.goal, axis=1)
     reached0 = (d0 <= goal_tol) & (c0 >= 0)
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)

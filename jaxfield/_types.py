@@ -51,7 +51,10 @@ class FieldGeometry:
         grid_inv_h: `(d,)` inverse bucket size per axis.
         grid_shape: `(d,)` int32 buckets per axis.
         grid_strides: `(d,)` int32 row-major strides of the bucket index.
-        grid_cells: `(B, K)` int32 candidate cells per bucket, -1 padded.
+        grid_cells: `(B, K0)` int32 candidate cells per bucket, largest shared
+            area first, -1 padded.
+        grid_overflow: `(B, K1)` int32 further candidates of the few crowded
+            buckets, searched only for points the first K0 missed; -1 padded.
     """
 
     normals: jax.Array
@@ -70,6 +73,7 @@ class FieldGeometry:
     grid_shape: jax.Array
     grid_strides: jax.Array
     grid_cells: jax.Array
+    grid_overflow: jax.Array
 
     @property
     def n_cells(self) -> int:
