@@ -1,0 +1,393 @@
+"""matplotlib figures of fields, cells, obstacles and trajectories (2-D, host side).
+
+Every `plot_*` function draws on a matplotlib `Axes` you pass in and returns the
+artist it made; [`figure`][jaxfield.plot.figure] builds the two-panel figure of
+the paper's figure 6 (left: cells, plan and trajectories; right: the field's
+streamlines) on a `matplotlib.figure.Figure` with an Agg canvas, so it never
+touches pyplot's global state and works without a display.
+
+```python
+import jaxfield as jf
+from jaxfield.plot import figure, save_figure
+
+env = jf.example_environment("office")
+field = jf.build_field(env)
+r = jf.rollout(field, env.starts, dt=0.02, steps=2000)
+save_figure(figure(field, r, title="office"), "field.png")
+```
+
+Nothing here is jitted; the field is sampled once with `jaxfield.evaluate` on a
+grid (200 x 120 for a 20 x 12 map by default).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "plot_cells",
+    "plot_obstacles",
+    "plot_field",
+    "plot_trajectories",
+    "plot_goal",
+    "figure",
+    "save_figure",
+]
+
+# one palette for every panel
+CELL_FACE = "#e3ecf7"
+CELL_EDGE = "#8497b0"
+GOAL_CELL_FACE = "#fbe3a0"
+UNREACHABLE_FACE = "#d0d0d0"
+EXIT_FACE = "#e07b24"
+OBSTACLE = "#33363b"
+STREAM = "#1d4e89"
+REACHED = "#2a7fbf"
+FAILED = "#d62728"
+GOAL = "#ffd21f"
+
+
+def _parts(field_or_complex: Any, plan: Any = None):
+    """(complex, plan, environment, goal) of a Field or a CellComplex."""
+    info = getattr(field_or_complex, "info", None)
+    if info is not None:  # a Field
+        cx = info.complex
+        plan = info.plan if plan is None else plan
+        env = info.environment
+        goal = np.asarray(field_or_complex.goal)
+    else:
+        cx, env = field_or_complex, None
+        goal = None if plan is None else np.asarray(plan.goal)
+    if cx is None:
+        raise ValueError("this field carries no cell complex to plot (was it packed by hand?)")
+    if cx.dim != 2:
+        raise ValueError(f"plots are 2-D only, this complex is {cx.dim}-D")
+    return cx, plan, env, goal
+
+
+def _bounds(field_or_env: Any) -> np.ndarray:
+    b = getattr(field_or_env, "bounds", None)
+    if b is None:
+        info = getattr(field_or_env, "info", None)
+        b = None if info is None else info.bounds
+        if b is None and info is not None and info.complex is not None:
+            b = info.complex.bounds
+    return np.asarray(b, dtype=np.float64)
+
+
+def _free_geometry(obj: Any):
+    """The free space (shapely) of an Environment, a Field or a shapely geometry."""
+    import shapely
+
+    if hasattr(obj, "geom_type"):
+        return obj
+    if hasattr(obj, "free"):
+        return obj.free
+    info = getattr(obj, "info", None)
+    if info is not None:
+        if info.environment is not None:
+            return info.environment.free
+        if info.complex is not None:  # no map stored: the union of the cells
+            return shapely.union_all(info.complex.polygons())
+    raise ValueError(f"cannot find a free space in {type(obj).__name__}")
+
+
+def _polygon_path(polys):
+    """One matplotlib Path for shapely polygons (exteriors and holes, even-odd fill)."""
+    from matplotlib.path import Path
+
+    verts, codes = [], []
+    for poly in polys:
+        for ring in (poly.exterior, *poly.interiors):
+            xy = np.asarray(ring.coords)[:, :2]
+            if len(xy) < 3:
+                continue
+            verts.append(xy)
+            c = np.full(len(xy), Path.LINETO, dtype=Path.code_type)
+            c[0], c[-1] = Path.MOVETO, Path.CLOSEPOLY
+            codes.append(c)
+    if not verts:
+        return Path(np.zeros((1, 2)), [Path.MOVETO])
+    return Path(np.concatenate(verts), np.concatenate(codes))
+
+
+def _limits(ax, bounds, pad=0.02):
+    lo, hi = bounds
+    m = pad * float(np.max(hi - lo))
+    ax.set_xlim(lo[0] - m, hi[0] + m)
+    ax.set_ylim(lo[1] - m, hi[1] + m)
+    ax.set_aspect("equal")
+
+
+def plot_obstacles(ax, env, *, color: str = OBSTACLE, bounds=None):
+    """Fill everything of the bounding box that is not free space (walls, obstacles) dark.
+
+    `env`: an `Environment`, a `Field` (its environment, else the union of its cells)
+    or a shapely (Multi)Polygon. Returns the `PathPatch`.
+    """
+    import shapely
+    from matplotlib.patches import PathPatch
+
+    free = _free_geometry(env)
+    if bounds is None:
+        xmin, ymin, xmax, ymax = free.bounds
+    else:
+        (xmin, ymin), (xmax, ymax) = np.asarray(bounds, dtype=np.float64)
+    m = 0.02 * max(xmax - xmin, ymax - ymin)
+    solid = shapely.box(xmin - m, ymin - m, xmax + m, ymax + m).difference(free)
+    polys = [g for g in getattr(solid, "geoms", [solid]) if g.geom_type == "Polygon"]
+    patch = PathPatch(
+        _polygon_path(polys), facecolor=color, edgecolor=color, linewidth=0.6, zorder=3
+    )
+    ax.add_patch(patch)
+    _limits(ax, np.array([[xmin, ymin], [xmax, ymax]]), pad=0.0)
+    return patch
+
+
+def plot_cells(
+    ax,
+    field_or_complex,
+    plan=None,
+    *,
+    fill: bool = True,
+    edge_color: str = CELL_EDGE,
+    exit_color: str = EXIT_FACE,
+    linewidth: float = 0.5,
+):
+    """Draw the cells lightly filled with thin edges, the plan's exit faces highlighted
+    and the goal cell tinted (unreachable cells grey).
+
+    `field_or_complex`: a `Field` (its complex and plan) or a `CellComplex` (then pass
+    `plan` to see exit faces and the goal cell). Returns the cells' `PolyCollection`.
+    """
+    from matplotlib.collections import LineCollection, PolyCollection
+
+    cx, plan, _, _ = _parts(field_or_complex, plan)
+    faces = np.array([CELL_FACE] * cx.n_cells, dtype=object)
+    if plan is not None:
+        faces[~np.asarray(plan.reachable, dtype=bool)] = UNREACHABLE_FACE
+        faces[int(plan.goal_cell)] = GOAL_CELL_FACE
+    cells = PolyCollection(
+        [np.asarray(v) for v in cx.vertices],
+        facecolors=list(faces) if fill else "none",
+        edgecolors=edge_color,
+        linewidths=linewidth,
+        zorder=1,
+    )
+    ax.add_collection(cells)
+    if plan is not None:
+        segs = [
+            cx.face_vertices[c][int(plan.exit_face[c])]
+            for c in range(cx.n_cells)
+            if plan.exit_face[c] >= 0
+        ]
+        if segs:
+            ax.add_collection(
+                LineCollection(segs, colors=exit_color, linewidths=2.4 * linewidth + 0.2, zorder=2)
+            )
+    _limits(ax, cx.bounds)
+    return cells
+
+
+def _grid(bounds, resolution: int):
+    lo, hi = bounds
+    span = hi - lo
+    n = np.maximum(2, np.round(resolution * span / np.max(span)).astype(int))
+    # sample a hair inside the box: points exactly on the outer wall are outside
+    eps = 1e-6 * span
+    xs = np.linspace(lo[0] + eps[0], hi[0] - eps[0], n[0])
+    ys = np.linspace(lo[1] + eps[1], hi[1] - eps[1], n[1])
+    return xs, ys
+
+
+def plot_field(
+    ax,
+    field,
+    density: float = 1.6,
+    *,
+    kind: str = "stream",
+    resolution: int = 200,
+    color: str = STREAM,
+    linewidth: float = 0.6,
+):
+    """Streamlines (`kind="stream"`, `ax.streamplot`) or arrows (`kind="quiver"`) of the field.
+
+    The field is evaluated once with `jaxfield.evaluate` on a grid with `resolution`
+    points along the longer side of the bounds; NaN rows (outside the free space,
+    unreachable cells) are masked, so no streamline enters an obstacle. Returns the
+    `StreamplotSet` or `Quiver`.
+    """
+    from ._field import evaluate
+
+    if kind not in ("stream", "quiver"):
+        raise ValueError(f"kind must be 'stream' or 'quiver', got {kind!r}")
+    if field.dim != 2:
+        raise ValueError(f"plots are 2-D only, this field is {field.dim}-D")
+    bounds = _bounds(field)
+    xs, ys = _grid(bounds, resolution)
+    if kind == "quiver":  # ~40 arrows along the long side stay readable
+        step = max(1, len(xs) // 40) if len(xs) >= len(ys) else max(1, len(ys) // 40)
+        xs, ys = xs[step // 2 :: step], ys[step // 2 :: step]
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.stack([gx, gy], axis=-1)
+    v = np.asarray(evaluate(field, pts), dtype=np.float64)
+    bad = ~np.all(np.isfinite(v), axis=-1)
+    u = np.ma.masked_array(v[..., 0], mask=bad)
+    w = np.ma.masked_array(v[..., 1], mask=bad)
+    if kind == "quiver":
+        out = ax.quiver(gx, gy, u, w, color=color, angles="xy", pivot="mid", width=0.0025, zorder=2)
+    else:
+        out = ax.streamplot(
+            xs,
+            ys,
+            u.filled(np.nan),
+            w.filled(np.nan),
+            density=density,
+            color=color,
+            linewidth=linewidth,
+            arrowsize=0.7,
+            zorder=2,
+        )
+    _limits(ax, bounds)
+    return out
+
+
+def plot_trajectories(
+    ax,
+    rollout,
+    *,
+    reached=None,
+    max_trajectories: int | None = None,
+    color: str = REACHED,
+    failed_color: str = FAILED,
+    linewidth: float = 0.7,
+    alpha: float = 0.75,
+    starts: bool = True,
+):
+    """Draw trajectories: reached ones in `color`, the others in `failed_color`.
+
+    `rollout`: a `Rollout`, or an `(N, T, 2)` positions array (then `reached` may be
+    given as `(N,)` bool). The frozen tail after a trajectory reaches the goal is not
+    drawn; start points are dots. Returns the `LineCollection`.
+    """
+    from matplotlib.collections import LineCollection
+
+    pos = np.asarray(getattr(rollout, "positions", rollout), dtype=np.float64)
+    if pos.ndim != 3 or pos.shape[-1] != 2:
+        raise ValueError(f"positions must have shape (N, T, 2), got {pos.shape}")
+    if reached is None:
+        reached = getattr(rollout, "reached", None)
+    reached = (
+        np.ones(len(pos), dtype=bool) if reached is None else np.asarray(reached, dtype=bool)
+    )
+    if max_trajectories is not None:
+        pos, reached = pos[:max_trajectories], reached[:max_trajectories]
+    lines, colors = [], []
+    for p, ok in zip(pos, reached):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if len(p) == 0:
+            continue
+        moving = np.flatnonzero(np.any(p[1:] != p[:-1], axis=1))
+        p = p[: (moving[-1] + 2 if moving.size else 1)]
+        lines.append(p)
+        colors.append(color if ok else failed_color)
+    lc = LineCollection(lines, colors=colors, linewidths=linewidth, alpha=alpha, zorder=4)
+    ax.add_collection(lc)
+    if starts and lines:
+        s = np.array([ln[0] for ln in lines])
+        ax.scatter(s[:, 0], s[:, 1], s=5, c=colors, zorder=5, linewidths=0)
+    return lc
+
+
+def plot_goal(ax, goal, *, size: float = 220.0):
+    """The goal as a star."""
+    g = np.asarray(goal, dtype=np.float64).reshape(-1)
+    return ax.scatter(
+        [g[0]], [g[1]], marker="*", s=size, c=GOAL, edgecolors="black", linewidths=0.8, zorder=6
+    )
+
+
+def figure(
+    field,
+    rollout=None,
+    *,
+    title: str | None = None,
+    density: float = 1.6,
+    resolution: int = 200,
+    panel_width: float = 6.4,
+):
+    """Two panels like figure 6 of the paper, as a `matplotlib.figure.Figure` (Agg canvas).
+
+    Left: obstacles, cells (exit faces highlighted, goal cell tinted), the
+    trajectories of `rollout` if given, and the goal star. Right: obstacles and the
+    field's streamlines over faint cell edges. Save with `save_figure(fig, path)`
+    or `fig.savefig`.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    cx, plan, _, goal = _parts(field)
+    bounds = _bounds(field)
+    span = bounds[1] - bounds[0]
+    aspect = float(span[1] / span[0]) if span[0] > 0 else 1.0
+    fig = Figure(figsize=(2 * panel_width, panel_width * aspect + (1.0 if title else 0.7)))
+    FigureCanvasAgg(fig)
+    fig.set_layout_engine("constrained")
+    left, right = fig.subplots(1, 2)
+
+    plot_cells(left, field)
+    plot_obstacles(left, field, bounds=bounds)
+    if rollout is not None:
+        plot_trajectories(left, rollout)
+        n = int(np.asarray(rollout.positions).shape[0])
+        rate = float(np.mean(np.asarray(rollout.reached))) if n else 0.0
+        left.set_title(
+            f"{cx.n_cells} cells, exit faces, {n} trajectories ({100 * rate:.1f}% reached)",
+            fontsize=10,
+        )
+    else:
+        left.set_title(f"{cx.n_cells} cells and exit faces", fontsize=10)
+    plot_goal(left, goal)
+
+    plot_cells(right, field, fill=False, edge_color="#c5cfdc", exit_color="#c5cfdc", linewidth=0.4)
+    if plan is not None and not np.all(plan.reachable):  # NaN there: say so in grey
+        from matplotlib.collections import PolyCollection
+
+        grey = [np.asarray(cx.vertices[c]) for c in np.flatnonzero(~np.asarray(plan.reachable))]
+        right.add_collection(PolyCollection(grey, facecolors=UNREACHABLE_FACE, edgecolors="none"))
+    plot_field(right, field, density=density, resolution=resolution)
+    plot_obstacles(right, field, bounds=bounds)
+    plot_goal(right, goal)
+    right.set_title("feedback vector field (streamlines)", fontsize=10)
+
+    for ax in (left, right):
+        _limits(ax, bounds)
+        ax.tick_params(labelsize=7)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    return fig
+
+
+def save_figure(fig, path, *, dpi: int = 110, colors: int | None = 256) -> None:
+    """Save `fig` to `path`; a `.png` is written as a palette image of `colors` colours
+    (about 3x smaller than matplotlib's RGBA PNG, no visible change for these flat
+    figures; `colors=None` keeps RGBA). Other suffixes go to `fig.savefig` as they are.
+    """
+    import io
+    import os
+
+    path = os.fspath(path)
+    if colors is None or not path.lower().endswith(".png"):
+        fig.savefig(path, dpi=dpi)
+        return
+    from PIL import Image  # a dependency of matplotlib
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    buf.seek(0)
+    with Image.open(buf) as im:
+        # fast octree keeps small areas of rare colours (the goal star); median cut drops them
+        pal = im.convert("RGB").quantize(colors=colors, method=Image.Quantize.FASTOCTREE)
+    pal.save(path, optimize=True)
