@@ -62,10 +62,28 @@ def sample_in_cells(cx, n_per_cell, rng):
     return np.concatenate(pts), np.concatenate(cells)
 
 
+def merged_convex_complex(seed):
+    """Hertel-Mehlhorn cells (up to ~8 faces) of a box minus random rotated squares."""
+    import shapely
+
+    rng = np.random.default_rng(seed)
+    holes = []
+    for _ in range(6):
+        c = rng.uniform(1.5, 8.5, 2)
+        sq = shapely.box(*(c - 0.4), *(c + 0.4))
+        holes.append(shapely.affinity.rotate(sq, rng.uniform(0, 90)))
+    free = shapely.box(0, 0, 10, 10).difference(shapely.union_all(holes))
+    return jf.decompose(jf.Environment(free=free), method="convex")
+
+
 @pytest.fixture(scope="module")
 def random_fields():
+    """Three random triangle complexes and one of larger merged convex cells."""
     with jax.enable_x64(True):
-        return [field_for(delaunay_complex(seed), seed, x64=True) for seed in range(3)]
+        fields = [field_for(delaunay_complex(seed), seed, x64=True) for seed in range(3)]
+        fields.append(field_for(merged_convex_complex(3), 3, x64=True))
+        assert fields[-1].info.complex.face_counts.max() >= 5
+        return fields
 
 
 def test_bump_properties():
@@ -100,7 +118,8 @@ def test_locate_matches_brute_force(random_fields):
     rng = np.random.default_rng(1)
     with jax.enable_x64(True):
         for field in random_fields:
-            pts = rng.uniform(-0.2, 1.2, (300, 2))
+            lo, hi = field.info.complex.bounds
+            pts = rng.uniform(lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo), (300, 2))
             got = np.asarray(jf.locate(field, pts))
             want = np.array([reference.locate(field, x) for x in pts])
             np.testing.assert_array_equal(got, want)

@@ -73,6 +73,38 @@ def _check_field_properties(env, method, seed):
         want = fv[int(field.geometry.face_slot[c, j])]
         on = np.asarray(jf.evaluate(field, x[None], cells=[m]))[0]
         np.testing.assert_allclose(on, want / np.linalg.norm(want), atol=1e-12)
+    # on a generalised Voronoi bisector inside a cell, the field is the cell field:
+    # near each vertex, the inward angle bisector of its two faces
+    att = np.asarray(field.params.attractor)
+    checked = 0
+    for c in range(cx.n_cells):
+        if c == field.info.plan.goal_cell:
+            continue
+        v, nrm, off = cx.vertices[c], cx.normals[c], cx.offsets[c]
+        edge = np.linalg.norm(np.roll(v, -1, 0) - v, axis=1).min()
+        for j in range(len(v)):
+            d = -(nrm[j - 1] + nrm[j])
+            x = v[j] + 1e-2 * edge * d / np.linalg.norm(d)
+            rho = off - nrm @ x
+            others = np.delete(rho, [j - 1 if j else len(v) - 1, j])
+            if others.size and others.min() <= rho[j] * (1 + 1e-9):
+                continue  # another face is as near: not on this bisector's GVD face
+            got = np.asarray(jf.evaluate(field, x[None], cells=[c]))[0]
+            want = (att[c] - x) / np.linalg.norm(att[c] - x)
+            np.testing.assert_allclose(got, want, atol=1e-9)
+            checked += 1
+    assert checked > 0
+    # smooth along straight segments crossing faces: one-sided differences agree
+    h = 1e-5
+    for c, j, m in crossing_faces(field)[:10]:
+        a, b = cx.face_vertices[c][j]
+        x0 = a + rng.uniform(0.3, 0.7) * (b - a)
+        u = cx.normals[c][j] + 0.3 * rng.normal(size=2)
+        u /= np.linalg.norm(u)
+        xs = np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])
+        vs = np.asarray(jf.evaluate(field, xs))
+        left, right = (vs[1] - vs[0]) / h, (vs[3] - vs[2]) / h
+        assert np.abs(left - right).max() <= 1e-2 * (1 + np.abs(left).max())
     # the field points into the free space on its boundary
     for c in range(cx.n_cells):
         for j in np.flatnonzero(cx.neighbors[c] < 0):
