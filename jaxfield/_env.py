@@ -351,9 +351,9 @@ class Environment:
         goal_comp = None
         if goal is not None:
             goal = _as_point(goal, "goal", GoalError)
-            if not shapely.contains_xy(free, goal[0], goal[1]):
-                raise GoalError(f"goal {_fmt(goal)} is outside the free space")
             d = float(shapely.distance(free.boundary, Point(goal)))
+            if not shapely.contains_xy(free, goal[0], goal[1]) and d >= self.tol:
+                raise GoalError(f"goal {_fmt(goal)} is outside the free space")
             if d < self.tol:
                 raise GoalError(
                     f"goal {_fmt(goal)} is on the free-space boundary (distance {d:.3g} "

@@ -67,18 +67,21 @@ def build_field(
     cell fields aim at the exit face's centroid, the goal cell's at the goal.
     """
     env = None if isinstance(env_or_complex, CellComplex) else env_or_complex
+    if env is not None and not hasattr(env, "free"):  # a bare shapely (Multi)Polygon
+        from ._env import Environment
+
+        if goal is None:
+            raise GoalError("no goal: pass goal=(x, y) with a bare polygon")
+        env = Environment(free=env)
     if goal is None and env is not None:
-        goal = getattr(env, "goal", None)
+        goal = env.goal
     if goal is None:
         raise GoalError("no goal: pass goal=(x, y) or give the environment a goal")
     goal = np.asarray(goal, dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(goal)):
         raise GoalError(f"goal has non-finite coordinates: {goal.tolist()}")
-    if env is not None and hasattr(env, "with_goal") and getattr(env, "goal", None) is not None:
-        if not np.array_equal(np.asarray(env.goal), goal):
-            env = env.with_goal(goal)  # validates the new goal against the free space
-    elif env is not None and hasattr(env, "with_goal"):
-        env = env.with_goal(goal)
+    if env is not None and (env.goal is None or not np.array_equal(env.goal, goal)):
+        env = env.with_goal(goal)  # validates the goal against the free space
     seconds = {}
     t0 = time.perf_counter()
     if env is None:

@@ -140,6 +140,10 @@ def test_build_field_goal_override_and_errors(office):
         jf.build_field(env, goal=(-3.0, -3.0))
     with pytest.raises(jf.GoalError):
         jf.build_field(env.free)  # a bare polygon has no goal
+    bare = jf.build_field(shapely.box(0, 0, 3, 2), goal=(1.1, 0.7))
+    assert bare.info.environment is not None and bare.n_cells >= 1
+    with pytest.raises(jf.GoalError, match="boundary"):
+        jf.build_field(shapely.box(0, 0, 3, 2), goal=(3.0, 0.7))
     with pytest.raises(ValueError, match="method"):
         jf.build_field(env, method="voronoi")
     with pytest.raises(ValueError, match="plan"):
