@@ -1,0 +1,401 @@
+"""Tests of jaxfield.nonholonomic: brackets, flags, the car with n trailers, privileged
+coordinates, nilpotent approximation, ball-box."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxfield import nonholonomic as nh
+
+PI2 = math.pi / 2
+
+
+def _close(a, b, tol=1e-10):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol)
+
+
+# ------------------------------------------------------------------------------------
+# brackets
+# ------------------------------------------------------------------------------------
+
+
+def _random_field(rng, n):
+    """A random smooth field on R^n: A sin(B q + c) + D q^2."""
+    A, B, D = rng.normal(size=(n, n)), rng.normal(size=(n, n)), rng.normal(size=(n, n)) * 0.3
+    c = rng.normal(size=n)
+
+    def X(q):
+        return jnp.asarray(A) @ jnp.sin(jnp.asarray(B) @ q + jnp.asarray(c)) + jnp.asarray(D) @ q**2
+
+    return X
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bracket_identities(seed):
+    rng = np.random.default_rng(seed)
+    n = 3
+    with jax.enable_x64(True):
+        X, Y, Z = (_random_field(rng, n) for _ in range(3))
+        q = jnp.asarray(rng.normal(size=n))
+        br = nh.bracket
+        _close(br(X, Y)(q), -br(Y, X)(q))  # antisymmetry
+        jac = br(X, br(Y, Z))(q) + br(Y, br(Z, X))(q) + br(Z, br(X, Y))(q)
+        _close(jac, np.zeros(n), 1e-9)  # Jacobi
+
+        # product rule of §2.4: [fX, gY] = fg [X, Y] - g (Y.f) X + f (X.g) Y
+        def f(q):
+            return jnp.sin(q[0]) + q[1] * q[2]
+
+        def g(q):
+            return jnp.exp(0.3 * q[2]) - q[0] ** 2
+
+        def fX(q):
+            return f(q) * X(q)
+
+        def gY(q):
+            return g(q) * Y(q)
+
+        def lie(V, h):
+            return jax.jvp(h, (q,), (V(q),))[1]
+
+        rhs = f(q) * g(q) * br(X, Y)(q) - g(q) * lie(Y, f) * X(q) + f(q) * lie(X, g) * Y(q)
+        _close(br(fX, gY)(q), rhs)
+        # sign convention: [X, Y] = DY.X - DX.Y
+        _close(br(X, Y)(q), jax.jacfwd(Y)(q) @ X(q) - jax.jacfwd(X)(q) @ Y(q))
+
+
+def test_brackets_agree_with_sympy():
+    sp = pytest.importorskip("sympy")
+    x, y, z = sp.symbols("x y z")
+    v = sp.Matrix([x, y, z])
+    Xs = sp.Matrix([sp.cos(z) * y, x**2 - z, sp.sin(x * y)])
+    Ys = sp.Matrix([1 + x * z, sp.cos(y), y**3 - x])
+
+    def sbr(A, B):
+        return B.jacobian(v) * A - A.jacobian(v) * B
+
+    def X(q):
+        return jnp.stack([jnp.cos(q[2]) * q[1], q[0] ** 2 - q[2], jnp.sin(q[0] * q[1])])
+
+    def Y(q):
+        return jnp.stack([1 + q[0] * q[2], jnp.cos(q[1]), q[1] ** 3 - q[0]])
+
+    sys = nh.ControlSystem([X, Y], 3)
+    exprs = {0: Xs, 1: Ys}
+    trees = list(nh.hall_basis(2, 4))
+    for t in trees:
+        if not isinstance(t, int):
+            exprs[t] = sbr(exprs[t[0]], exprs[t[1]])
+    pts = np.array([[0.3, -0.7, 1.1], [1.2, 0.4, -0.5]])
+    vals = nh.bracket_values(sys, pts, trees)
+    for b, p in enumerate(pts):
+        sub = dict(zip((x, y, z), p))
+        for k, t in enumerate(trees):
+            ref = np.array(exprs[t].subs(sub).evalf(), dtype=float).ravel()
+            _close(vals[b, k], ref, 1e-9)
+
+
+def test_taylor_engine_matches_nested_jvp():
+    rng = np.random.default_rng(3)
+    for sys in [nh.car_with_trailers(2, r=[0.8, 1.4]), nh.car(wheelbase=0.7), nh.brockett()]:
+        q = rng.uniform(-1.5, 1.5, size=(3, sys.dim))
+        trees = nh.hall_basis(sys.m, 3)
+        a = nh.bracket_values(sys, q, trees, method="taylor")
+        b = nh.bracket_values(sys, q, trees, method="jvp")
+        _close(a, b, 1e-10)
+    # iterated (left-normed) bracket of Theorem 2.5's notation
+    s = nh.car_with_trailers(2)
+    q5 = rng.uniform(-1.5, 1.5, size=5)
+    with jax.enable_x64(True):
+        w = [1, 0, 1, 1]
+        ref = nh.bracket_values(s, q5, [nh.left_normed(w)])[0]
+        assert np.linalg.norm(ref) > 0.1
+        _close(nh.iterated_bracket(s, w)(jnp.asarray(q5)), ref, 1e-10)
+
+
+def test_hall_basis_sizes_follow_witt():
+    def witt(m, k):
+        mob = {1: 1, 2: -1, 3: -1, 4: 0, 5: -1, 6: 1, 7: -1, 8: 0}
+        return sum(mob[d] * m ** (k // d) for d in range(1, k + 1) if k % d == 0) // k
+
+    for m in (2, 3):
+        H = nh.hall_basis(m, 6 if m == 2 else 4)
+        lens = [nh.tree_length(t) for t in H]
+        for k in range(1, max(lens) + 1):
+            assert lens.count(k) == witt(m, k)
+
+
+# ------------------------------------------------------------------------------------
+# the examples of §1
+# ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_r2_example(k):
+    s = nh.r2_example(k)
+    assert nh.growth_vector(s, [0.0, 0.4]) == (1,) * k + (2,)
+    assert nh.degree_of_nonholonomy(s, [0.0, 0.4]) == k + 1
+    assert nh.growth_vector(s, [0.5, 0.4]) == (2,)
+    assert not nh.is_regular(s, [0.0, 0.4])
+    assert nh.is_regular(s, [0.5, 0.4])
+
+
+def test_r3_example_privileged_coordinates():
+    s = nh.r3_example()
+    p = np.zeros(3)
+    assert nh.growth_vector(s, p) == (2, 2, 3)
+    assert nh.weights(s, p) == (1, 1, 3)
+    pc = nh.privileged_coordinates(s, p)
+    R = pc.ring
+    expect = np.zeros((3, R.size(pc.degree)))
+    expect[0, R.index[(1, 0, 0)]] = 1
+    expect[1, R.index[(0, 1, 0)]] = 1
+    expect[2, R.index[(0, 0, 1)]] = 1  # z3 = z - y^2 / 2
+    expect[2, R.index[(0, 2, 0)]] = -0.5
+    _close(pc.coeffs, expect, 1e-12)
+    orders = [nh.nonholonomic_order(s, p, c, 4)[0] for c in pc.coeffs]
+    assert orders == [1, 1, 3]
+    # the adapted coordinate z itself has order 2 < w_3 = 3 (the text's counter-example)
+    zc = np.zeros(R.size(pc.degree))
+    zc[R.index[(0, 0, 1)]] = 1
+    assert nh.nonholonomic_order(s, p, zc, 4)[0] == 2
+    na = nh.nilpotent_approximation(s, p)
+    assert na.info["terms"][1][2] == [(1.0, (2, 0, 0))]  # X2^ = d/dy + x^2 d/dz
+    assert nh.growth_vector(na, p) == (2, 2, 3)
+
+
+def test_brockett_unicycle_chained():
+    assert nh.growth_vector(nh.brockett(), [0.3, -1.0, 2.0]) == (2, 3)
+    assert nh.growth_vector(nh.unicycle(), [0.3, -1.0, 2.0]) == (2, 3)
+    assert nh.growth_vector(nh.car(), [0.3, -1.0, 2.0]) == (2, 3)
+    assert nh.growth_vector(nh.car(wheelbase=1.0), [0.3, -1.0, 2.0, 0.2]) == (2, 3, 4)
+    for n in (3, 5, 6):
+        q = np.linspace(-1, 1, n)
+        assert nh.growth_vector(nh.chained_form(n), q) == tuple(range(2, n + 1))
+        assert nh.is_regular(nh.chained_form(n), q)
+
+
+@pytest.mark.parametrize("d", [1, 2, 3])
+def test_polynomial_example_plane(d):
+    s = nh.polynomial_example_plane(d)
+    r = nh.degree_of_nonholonomy(s, [0.0, 0.0])
+    assert r == d * d + 2 * d + 1  # stated in §3.4
+    assert r <= 6 * d * d - 2 * d + 2  # Theorem 3.4
+
+
+@pytest.mark.parametrize("n,d", [(2, 2), (2, 4), (3, 2)])
+def test_polynomial_example_chain(n, d):
+    s = nh.polynomial_example_chain(n, d)
+    r = nh.degree_of_nonholonomy(s, np.zeros(n))
+    assert r == sum(d**k for k in range(n))
+    assert r >= d ** (n - 1)
+
+
+def test_theorem_3_4_bound_on_random_planar_systems():
+    rng = np.random.default_rng(5)
+    for d in (1, 2):
+        for _ in range(3):
+            C = rng.integers(-2, 3, size=(2, 2, d + 1, d + 1)).astype(float)
+            C[0, 0, 0, 0] = 1.0  # V1(0) != 0
+
+            def mk(Ci):
+                def V(q):
+                    comps = []
+                    for c in Ci:
+                        acc = 0.0 * q[0]
+                        for a in range(d + 1):
+                            for b in range(d + 1 - a):
+                                if c[a, b]:
+                                    acc = acc + c[a, b] * q[0] ** a * q[1] ** b
+                        comps.append(acc)
+                    return jnp.stack(comps)
+                return V
+
+            s = nh.ControlSystem([mk(C[0]), mk(C[1])], 2)
+            # the bound itself for d = 1 (6); for d = 2 (bound 22) lengths <= 12 only
+            f = nh.flag(s, [0.0, 0.0], max_length=min(6 * d * d - 2 * d + 2, 12))
+            if d == 1:
+                assert f.full
+            if f.full:
+                assert len(f.growth) <= 6 * d * d - 2 * d + 2
+
+
+# ------------------------------------------------------------------------------------
+# the car with n trailers (§2)
+# ------------------------------------------------------------------------------------
+
+
+def _config(deltas, theta0=0.1, x=0.3, y=-0.2):
+    q = [x, y, theta0]
+    for dlt in deltas:
+        q.append(q[-1] + dlt)
+    return np.array(q)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_trailers_regular_points(n):
+    rng = np.random.default_rng(10 + n)
+    s = nh.car_with_trailers(n)
+    for _ in range(3):
+        q = rng.uniform(-3, 3, size=n + 3)
+        assert not nh.trailer_singular(q)
+        f = nh.flag(s, q)
+        assert f.full  # Theorem 2.1
+        assert len(f.growth) == n + 2  # Theorem 2.3
+        assert f.growth == tuple(range(2, n + 4))
+        assert f.weights == nh.jean_beta(q)
+        assert nh.is_regular(s, q)  # Theorem 2.2
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_trailers_all_perpendicular_fibonacci(n):
+    s = nh.car_with_trailers(n)
+    for signs in ([0] + [1] * (n - 1), [0.4] + [-1] * (n - 1), [1.0] + [1, -1][: n - 1]):
+        q = nh.all_perpendicular(n, theta0=0.2, signs=signs)
+        r = nh.degree_of_nonholonomy(s, q)
+        assert r == nh.fibonacci(n + 3)  # Theorem 2.4: the maximum F_{n+3}
+        assert nh.beta_sequence(s, q) == nh.jean_beta(q)
+    # and it is a maximum: strictly below elsewhere (random points, n >= 2)
+    if n >= 2:
+        rng = np.random.default_rng(n)
+        q = rng.uniform(-3, 3, size=n + 3)
+        assert nh.degree_of_nonholonomy(s, q) < nh.fibonacci(n + 3)
+
+
+def test_trailers_singular_locus():
+    s = nh.car_with_trailers(3)
+    cases = [
+        ((0.4, 0.7, 1.1), False),
+        ((PI2, 0.7, 1.1), False),  # theta_1 - theta_0 = pi/2 is not singular (k >= 2)
+        ((0.4, PI2, 1.1), True),
+        ((0.4, 0.7, -PI2), True),
+        ((0.4, -PI2, PI2), True),
+    ]
+    for deltas, singular in cases:
+        q = _config(deltas)
+        assert nh.trailer_singular(q) == singular
+        assert nh.is_regular(s, q) == (not singular)
+
+
+STRATA_3 = [
+    (0.4, 0.7, PI2),  # rule 1
+    (0.4, PI2, 0.7),  # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
+    (0.4, PI2, math.pi / 4),  # rule 2, p = 1: (1, 2, 3, 4, 7)
+    (0.4, -PI2, -math.pi / 4),
+    (0.4, PI2, -math.pi / 4),  # wrong sign: rule 3
+    (0.4, PI2, math.pi / 4 - math.pi),  # d_n counts modulo pi
+    (0.4, PI2, -PI2),
+    (PI2, PI2, PI2),
+]
+
+
+@pytest.mark.parametrize("deltas", STRATA_3)
+def test_trailers_jean_recursion_on_strata(deltas):
+    q = _config(deltas)
+    beta = nh.beta_sequence(nh.car_with_trailers(3), q)
+    assert beta == nh.jean_beta(q)
+
+
+def test_trailers_stratum_sequences_of_section_2_7():
+    # (beta_2..beta_{n+3}) on theta_2 - theta_1 = pi/2 and on (pi/2, a_2), n = 3
+    s = nh.car_with_trailers(3)
+    assert nh.beta_sequence(s, _config((0.4, PI2, 0.9)))[1:] == (1, 2, 3, 4, 6)
+    a = nh.jean_angles(2)
+    assert a[1] == pytest.approx(math.pi / 4)
+    assert nh.beta_sequence(s, _config((0.4, PI2, a[1])))[1:] == (1, 2, 3, 4, 7)
+    s2 = nh.car_with_trailers(2)
+    assert nh.beta_sequence(s2, _config((0.4, PI2)))[1:] == (1, 2, 3, 5)
+    assert nh.beta_sequence(s2, _config((0.4, 0.3)))[1:] == (1, 2, 3, 4)
+
+
+def test_trailers_jean_recursion_random():
+    rng = np.random.default_rng(7)
+    for n in (2, 3):
+        s = nh.car_with_trailers(n)
+        for _ in range(3):
+            d = rng.uniform(-math.pi, math.pi, size=n)
+            # force some relative angles onto the singular values
+            mask = rng.random(n) < 0.5
+            d[mask] = rng.choice([PI2, -PI2], size=mask.sum())
+            q = _config(d, theta0=rng.uniform(-3, 3))
+            assert nh.beta_sequence(s, q) == nh.jean_beta(q)
+
+
+def test_well_controllable_basis():
+    rng = np.random.default_rng(2)
+    for n, r in [(1, [0.6]), (2, [0.7, 1.3])]:
+        s = nh.car_with_trailers(n, r=r)
+        B = nh.well_controllable_basis(s)
+        assert len(B) == n + 3
+        with jax.enable_x64(True):
+            for _ in range(2):
+                q = jnp.asarray(rng.uniform(-3, 3, size=n + 3))
+                M = np.stack([np.asarray(b(q)) for b in B], axis=1)
+                assert abs(abs(np.linalg.det(M)) - 1.0) < 1e-10
+                th0 = float(q[2])
+                _close(M[:, n + 1], [math.cos(th0), math.sin(th0)] + [0] * (n + 1))
+                _close(M[:, n + 2], [-math.sin(th0), math.cos(th0)] + [0] * (n + 1))
+
+
+def test_flag_reports_margins():
+    s = nh.car_with_trailers(2)
+    f = nh.flag(s, _config((0.3, PI2)))
+    assert f.growth == (2, 3, 4, 4, 5)
+    assert min(f.kept_min) > 1e3 * f.tol > 1e3 * max(f.dropped_max)
+    assert len(f.basis) == 5
+    assert [nh.tree_length(t) for t in f.basis] == list(f.weights)
+
+
+# ------------------------------------------------------------------------------------
+# privileged coordinates, nilpotent approximation, ball-box, maps
+# ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("deltas", [(0.9,), (0.6, 0.4), (0.6, PI2)])
+def test_privileged_orders_equal_weights(deltas):
+    n = len(deltas)
+    s = nh.car_with_trailers(n)
+    p = _config(deltas)
+    pc = nh.privileged_coordinates(s, p)
+    orders = [nh.nonholonomic_order(s, p, c, pc.degree + 1)[0] for c in pc.coeffs]
+    assert tuple(orders) == pc.weights  # Proposition 1.4 / Theorem 1.5
+    na = nh.nilpotent_approximation(s, p, coords=pc)
+    z0 = np.zeros(s.dim)
+    assert nh.growth_vector(na, z0) == nh.growth_vector(s, p)
+    # homogeneous of degree -1 under the dilations z -> lambda^w z
+    w = np.array(pc.weights, dtype=float)
+    z = np.random.default_rng(0).normal(size=s.dim)
+    lam = 1.7
+    with jax.enable_x64(True):
+        for F in na.fields:
+            lhs = np.asarray(F(jnp.asarray(lam**w * z)))
+            rhs = lam ** (w - 1) * np.asarray(F(jnp.asarray(z)))
+            _close(lhs, rhs, 1e-9)
+
+
+@pytest.mark.parametrize("model", ["unicycle", "trailer1"])
+def test_ball_box_exponents(model):
+    if model == "unicycle":
+        s, q = nh.unicycle(), np.array([0.3, -0.2, 0.7])
+    else:
+        s, q = nh.car_with_trailers(1), np.array([0.1, 0.2, 0.3, 0.9])
+    bb = nh.reachable_box(s, q, samples=1500, kind="bang-bang")
+    assert np.all(np.abs(bb.exponents - np.array(bb.weights)) < 0.15)
+
+
+def test_growth_map_singular_lines():
+    s = nh.car_with_trailers(2)
+    g = np.linspace(-math.pi, math.pi, 21)[:-1]  # contains -pi/2 and pi/2
+    A, B = np.meshgrid(g, g, indexing="ij")
+    Q = np.zeros((A.size, 5))
+    Q[:, 2] = 0.3
+    Q[:, 3] = Q[:, 2] + A.ravel()
+    Q[:, 4] = Q[:, 3] + B.ravel()
+    D = nh.degree_map(s, Q, 5)
+    sing = np.isclose(np.abs(B.ravel()), PI2)
+    assert np.all(D[sing] == 5) and np.all(D[~sing] == 4)
