@@ -252,3 +252,95 @@ class CellComplex:
                 f"{self.face_local[b[ei[k]]]} of cell {self.face_cell[b[ei[k]]]}; adjacent "
                 "cells must share whole faces"
             )
+
+    # ------------------------------------------------------- n-D constructors
+    @classmethod
+    def from_polytopes(cls, polytopes, *, method: str = "polytopes", tol: float = 1e-9) -> "CellComplex":
+        """Build a complex in R^d from H-polytopes `[(A_i, b_i), ...]`, cell i = `{x : A_i x <= b_i}`.
+
+        Host side (numpy + scipy), not jitted; one small LP and one
+        `scipy.spatial.HalfspaceIntersection` per cell, so meant for up to a few
+        thousand cells (the box and simplex builders construct their complexes
+        directly). Rows are normalised, duplicate and redundant inequalities
+        removed, vertices computed and snapped across cells (points closer than
+        `tol * scale` become one bitwise-identical vertex), and two facets are
+        adjacent when their hyperplanes coincide with opposite normals and they
+        have the same vertex set (the same (d-1)-polytope).
+
+        Raises `DecompositionError`, naming the cells, when a cell is empty,
+        unbounded or lower-dimensional, when two cells overlap, or when two
+        facets on one hyperplane overlap without being the same face (a
+        T-junction: adjacent cells must share whole faces).
+
+        In 2-D the result follows the `from_polygons` conventions (vertices
+        counter-clockwise, face j the edge from vertex j to j+1, faces in the
+        cyclic order that starts at the first kept input row), so the field
+        built on it equals the one built on the same polygons.
+        """
+        from ._decompose._nd import polytope_complex
+
+        return polytope_complex(cls, polytopes, method=method, tol=tol)
+
+    @classmethod
+    def _from_flat(cls, *, face_start, face_normal, face_offset, face_neighbor, face_neighbor_face,
+                   vertex_start, vertex, face_vertex_index=None, face_vertex_start=None,
+                   method: str = "custom", face_centroids=None, face_vertex_source=None) -> "CellComplex":
+        """A complex from flat arrays (private; used by the n-D builders and `load_field`).
+
+        `face_vertex_index` (rows of `vertex`) and `face_vertex_start` (`(E+1,)`)
+        give each face's vertices for d != 2; they are served lazily as
+        `explicit_face_vertices`. `face_centroids` (`(E, d)`), when given,
+        seeds the cached property of the same name (the same values it would
+        compute, without a Python loop over faces). `face_vertex_source`: the
+        array `face_vertex_index` refers to (default `vertex`).
+        """
+        explicit = None
+        d = np.asarray(face_normal).shape[1]
+        if face_vertex_index is not None and d != 2:
+            src = np.asarray(vertex if face_vertex_source is None else face_vertex_source, dtype=np.float64)
+            explicit = _FaceVertexTable(src, np.asarray(face_start),
+                                        np.asarray(face_vertex_index), np.asarray(face_vertex_start))
+        cx = cls(face_start=np.asarray(face_start, dtype=np.int64),
+                 face_normal=np.asarray(face_normal, dtype=np.float64),
+                 face_offset=np.asarray(face_offset, dtype=np.float64),
+                 face_neighbor=np.asarray(face_neighbor, dtype=np.int64),
+                 face_neighbor_face=np.asarray(face_neighbor_face, dtype=np.int64),
+                 vertex_start=np.asarray(vertex_start, dtype=np.int64),
+                 vertex=np.asarray(vertex, dtype=np.float64), method=method,
+                 explicit_face_vertices=explicit)
+        if explicit is not None:
+            if face_centroids is None:
+                fvi, fvs = explicit.index, explicit.start
+                sums = np.add.reduceat(explicit.vertex[fvi], fvs[:-1], axis=0)
+                face_centroids = sums / np.diff(fvs)[:, None]
+            cx.__dict__["face_centroids"] = np.asarray(face_centroids, dtype=np.float64)
+        return cx
+
+
+class _FaceVertexTable:
+    """`explicit_face_vertices` served lazily from flat index arrays (private).
+
+    `table[c][j]` is the `(k, d)` vertex array of face j of cell c, like the
+    tuple of tuples it stands for; `index`/`start` are the flat rows (what
+    `save_field` stores).
+    """
+
+    def __init__(self, vertex, face_start, index, start):
+        self.vertex, self.face_start, self.index, self.start = vertex, face_start, index, start
+
+    def __len__(self):
+        return len(self.face_start) - 1
+
+    def __getitem__(self, c):
+        if isinstance(c, slice):
+            return tuple(self[i] for i in range(*c.indices(len(self))))
+        c = int(c)
+        if c < 0:
+            c += len(self)
+        if not 0 <= c < len(self):
+            raise IndexError(c)
+        a, b = self.face_start[c], self.face_start[c + 1]
+        return tuple(self.vertex[self.index[self.start[e]:self.start[e + 1]]] for e in range(a, b))
+
+    def __iter__(self):
+        return (self[c] for c in range(len(self)))

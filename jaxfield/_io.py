@@ -3,6 +3,11 @@
 The file holds the geometry and parameter arrays, the format version, and the
 complex's cells (vertex arrays) and plan so plotting works after loading. The
 environment is stored as GeoJSON text when it has one.
+
+A complex of dimension d != 2 is also stored flat (`complex/nd/*`: the face and
+vertex rows of `CellComplex` and every face's vertices) and rebuilt from those
+arrays; 2-D files are unchanged, so the format version stays 1 (earlier
+versions could not reload an n-D complex at all).
 """
 
 from __future__ import annotations
@@ -39,6 +44,19 @@ def save_field(field: Field, path) -> None:
         arrays["complex/vertices"] = np.concatenate(cx.vertices)
         meta["complex_method"] = cx.method
         meta["complex_dim"] = cx.dim
+        if cx.dim != 2:  # n-D: the flat complex itself (2-D files keep the polygon form)
+            for name in ("face_start", "face_normal", "face_offset", "face_neighbor",
+                         "face_neighbor_face", "vertex_start", "vertex"):
+                arrays["complex/nd/" + name] = np.asarray(getattr(cx, name))
+            arrays["complex/nd/face_centroids"] = np.asarray(cx.face_centroids)
+            table = cx.explicit_face_vertices
+            if hasattr(table, "index"):  # the lazy table of the n-D builders: no loop over faces
+                arrays["complex/nd/face_vertices"] = table.vertex[table.index]
+                arrays["complex/nd/face_vertex_start"] = np.asarray(table.start)
+            else:
+                fv = [f for fs in cx.face_vertices for f in fs]
+                arrays["complex/nd/face_vertices"] = np.concatenate(fv)
+                arrays["complex/nd/face_vertex_start"] = np.concatenate([[0], np.cumsum([len(f) for f in fv])])
     if plan is not None:
         for name in ("successor", "exit_face", "reachable", "cost"):
             arrays["plan/" + name] = np.asarray(getattr(plan, name))
@@ -80,9 +98,16 @@ def load_field(path) -> Field:
     if "complex/vertices" in data:
         from ._complex import CellComplex
 
-        counts = data["complex/vertex_counts"]
-        polys = np.split(data["complex/vertices"], np.cumsum(counts)[:-1])
-        cx = CellComplex.from_polygons(polys, method=meta.get("complex_method", "custom"), check=False)
+        if "complex/nd/face_start" in data:
+            nd = {k[len("complex/nd/"):]: v for k, v in data.items() if k.startswith("complex/nd/")}
+            fvc = nd.pop("face_vertices")
+            cx = CellComplex._from_flat(**nd, face_vertex_index=np.arange(len(fvc)),
+                                        face_vertex_source=fvc,
+                                        method=meta.get("complex_method", "custom"))
+        else:
+            counts = data["complex/vertex_counts"]
+            polys = np.split(data["complex/vertices"], np.cumsum(counts)[:-1])
+            cx = CellComplex.from_polygons(polys, method=meta.get("complex_method", "custom"), check=False)
     if "plan/successor" in data:
         from ._plan import Plan
 

@@ -61,15 +61,20 @@ def build_grid(
         bidx, cidx = tree.query(boxes, predicate="intersects")
         bucket = ij[bidx] @ strides
     else:
-        pairs_b, pairs_c = [], []
-        for c, v in enumerate(cx.vertices):
-            a = np.clip(np.floor((v.min(0) - lo) / h_axis).astype(np.int64), 0, shape - 1)
-            b = np.clip(np.floor((v.max(0) - lo) / h_axis).astype(np.int64), 0, shape - 1)
-            rng = np.stack(np.meshgrid(*[np.arange(a[k], b[k] + 1) for k in range(d)], indexing="ij"), -1)
-            idx = rng.reshape(-1, d) @ strides
-            pairs_b.append(idx)
-            pairs_c.append(np.full(len(idx), c))
-        bucket, cidx = np.concatenate(pairs_b), np.concatenate(pairs_c)
+        # every bucket meeting each cell's bounding box, vectorised over cells:
+        # pair r of cell c is the mixed-radix digit vector of r in the box's counts
+        vlo = np.minimum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
+        vhi = np.maximum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
+        a = np.clip(np.floor((vlo - lo) / h_axis).astype(np.int64), 0, shape - 1)
+        b = np.clip(np.floor((vhi - lo) / h_axis).astype(np.int64), 0, shape - 1)
+        cnt = b - a + 1
+        tot = np.prod(cnt, axis=1)
+        cidx = np.repeat(np.arange(cx.n_cells), tot)
+        r = np.arange(int(tot.sum())) - np.repeat(np.cumsum(tot) - tot, tot)
+        bucket = np.zeros(len(r), dtype=np.int64)
+        for k in reversed(range(d)):
+            bucket += (a[cidx, k] + r % cnt[cidx, k]) * strides[k]
+            r = r // cnt[cidx, k]
     # weight each (bucket, cell) pair by the volume where the bucket meets the
     # cell's bounding box (exact polygon intersections cost more than the whole
     # build), and list each bucket's cells largest share first

@@ -34,6 +34,11 @@ __all__ = [
     "plot_goal",
     "figure",
     "save_figure",
+    "plot_slice",
+    "plot_projection",
+    "plot_boxes_3d",
+    "plot_trajectories_3d",
+    "figure_nd",
 ]
 
 # one palette for every panel
@@ -391,3 +396,139 @@ def save_figure(fig, path, *, dpi: int = 110, colors: int | None = 256) -> None:
         # fast octree keeps small areas of rare colours (the goal star); median cut drops them
         pal = im.convert("RGB").quantize(colors=colors, method=Image.Quantize.FASTOCTREE)
     pal.save(path, optimize=True)
+
+
+# ---------------------------------------------------------------- d > 2
+def _slice_points(field, axes, at, resolution):
+    bounds = np.asarray(field.info.bounds if field.info.bounds is not None else field.info.complex.bounds)
+    i, j = axes
+    at = np.asarray(field.goal if at is None else at, dtype=np.float64).copy()
+    xs = np.linspace(bounds[0, i], bounds[1, i], resolution)
+    ys = np.linspace(bounds[0, j], bounds[1, j], resolution)
+    gx, gy = np.meshgrid(xs, ys)
+    pts = np.broadcast_to(at, gx.shape + (len(at),)).copy()
+    pts[..., i], pts[..., j] = gx, gy
+    return xs, ys, pts
+
+
+def plot_slice(ax, field, axes=(0, 1), at=None, *, resolution: int = 120, density: float = 1.2,
+               color: str = STREAM, linewidth: float = 0.6, free_color: str = CELL_FACE):
+    """A 2-D slice of a d-dimensional field: the plane through `at` (default: the
+    goal) spanned by coordinate `axes`, the free part shaded and the in-plane
+    components of the field drawn as streamlines (the out-of-plane components
+    are dropped, so a streamline is a projection, not a trajectory).
+    Returns the `StreamplotSet`."""
+    from ._field import evaluate
+
+    i, j = axes
+    xs, ys, pts = _slice_points(field, axes, at, resolution)
+    v = np.asarray(evaluate(field, pts), dtype=np.float64)
+    bad = ~np.all(np.isfinite(v), axis=-1)
+    ax.pcolormesh(xs, ys, np.where(bad, np.nan, 1.0), cmap=_one_colour(free_color), shading="auto",
+                  zorder=0)
+    u = np.where(bad, np.nan, v[..., i])
+    w = np.where(bad, np.nan, v[..., j])
+    out = ax.streamplot(xs, ys, u, w, density=density, color=color, linewidth=linewidth, arrowsize=0.7,
+                        zorder=2)
+    ax.set_xlabel(f"x{i}")
+    ax.set_ylabel(f"x{j}")
+    ax.set_aspect("equal")
+    return out
+
+
+def _one_colour(c):
+    from matplotlib.colors import ListedColormap
+
+    return ListedColormap([c])
+
+
+def plot_projection(ax, rollout, axes=(0, 1), *, goal=None, color: str = REACHED,
+                    failed_color: str = FAILED, linewidth: float = 0.7, alpha: float = 0.6):
+    """Trajectories of a d-dimensional rollout projected on coordinate `axes`
+    (failed ones in `failed_color`). Returns the list of lines."""
+    pos = np.asarray(rollout.positions if hasattr(rollout, "positions") else rollout)
+    reached = (np.asarray(rollout.reached) if hasattr(rollout, "reached")
+               else np.ones(len(pos), dtype=bool))
+    i, j = axes
+    lines = []
+    for k in range(len(pos)):
+        (ln,) = ax.plot(pos[k, :, i], pos[k, :, j], color=color if reached[k] else failed_color,
+                        lw=linewidth, alpha=alpha)
+        lines.append(ln)
+    if goal is not None:
+        ax.scatter([goal[i]], [goal[j]], marker="*", s=180, color=GOAL, edgecolor="k", zorder=5)
+    ax.set_xlabel(f"x{i}")
+    ax.set_ylabel(f"x{j}")
+    return lines
+
+
+def plot_boxes_3d(ax, boxes, *, color: str = OBSTACLE, alpha: float = 0.25):
+    """Axis-aligned `(3, 2)` boxes as translucent cuboids on a 3-D axes
+    (`fig.add_subplot(projection="3d")`). Returns the `Poly3DCollection`."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    quads = []
+    for b in boxes:
+        b = np.asarray(b, dtype=np.float64)
+        for k in range(3):
+            for s in (0, 1):
+                o = [m for m in range(3) if m != k]
+                q = np.zeros((4, 3))
+                q[:, k] = b[k, s]
+                q[:, o[0]] = [b[o[0], 0], b[o[0], 1], b[o[0], 1], b[o[0], 0]]
+                q[:, o[1]] = [b[o[1], 0], b[o[1], 0], b[o[1], 1], b[o[1], 1]]
+                quads.append(q)
+    coll = Poly3DCollection(quads, facecolor=color, edgecolor="k", linewidths=0.2, alpha=alpha)
+    ax.add_collection3d(coll)
+    return coll
+
+
+def plot_trajectories_3d(ax, rollout, *, goal=None, color: str = REACHED, failed_color: str = FAILED,
+                         linewidth: float = 0.8, alpha: float = 0.8):
+    """3-D trajectories (first three coordinates) on a 3-D axes. Returns the lines."""
+    pos = np.asarray(rollout.positions if hasattr(rollout, "positions") else rollout)
+    reached = (np.asarray(rollout.reached) if hasattr(rollout, "reached")
+               else np.ones(len(pos), dtype=bool))
+    lines = []
+    for k in range(len(pos)):
+        (ln,) = ax.plot(pos[k, :, 0], pos[k, :, 1], pos[k, :, 2],
+                        color=color if reached[k] else failed_color, lw=linewidth, alpha=alpha)
+        lines.append(ln)
+    if goal is not None:
+        ax.scatter([goal[0]], [goal[1]], [goal[2]], marker="*", s=200, color=GOAL, edgecolor="k")
+    return lines
+
+
+def figure_nd(field, rollout=None, *, boxes=None, axes=((0, 1), (0, 2), (1, 2)), title: str | None = None,
+              resolution: int = 100):
+    """A figure for a d-dimensional field (d >= 3): for 3-D, the trajectories among
+    the `boxes` in 3-D, then one slice through the goal per pair of `axes`
+    with the trajectories projected on it. Returns a matplotlib `Figure` (Agg)."""
+    from matplotlib.figure import Figure
+
+    n = len(axes) + (1 if field.dim == 3 and rollout is not None else 0)
+    fig = Figure(figsize=(4.2 * n, 4.2))
+    k = 1
+    goal = np.asarray(field.goal)
+    if field.dim == 3 and rollout is not None:
+        ax = fig.add_subplot(1, n, 1, projection="3d")
+        if boxes is not None:
+            plot_boxes_3d(ax, boxes)
+        plot_trajectories_3d(ax, rollout, goal=goal)
+        b = np.asarray(field.info.bounds)
+        ax.set_xlim(b[0, 0], b[1, 0])
+        ax.set_ylim(b[0, 1], b[1, 1])
+        ax.set_zlim(b[0, 2], b[1, 2])
+        ax.set_title("trajectories")
+        k = 2
+    for a in axes:
+        ax = fig.add_subplot(1, n, k)
+        plot_slice(ax, field, a, resolution=resolution)
+        if rollout is not None:
+            plot_projection(ax, rollout, a, goal=goal, linewidth=0.5, alpha=0.35)
+        ax.set_title(f"slice x{a[0]}-x{a[1]} through the goal")
+        k += 1
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
