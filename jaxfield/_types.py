@@ -160,6 +160,13 @@ class Field:
     def replace(self, **changes) -> "Field":
         return dataclasses.replace(self, **changes)
 
+    def with_faces(self, closed=(), opened=()) -> "Field":
+        """Close/open faces `(cell, face)` between cells and replan, keeping the
+        decomposition (host side). See `jaxfield._dynamic.with_faces`."""
+        from ._dynamic import with_faces
+
+        return with_faces(self, closed=closed, opened=opened)
+
 
 def float_dtype():
     """The default JAX float dtype: float64 when `jax_enable_x64` is on, else float32."""

@@ -1,0 +1,253 @@
+"""The families of face and cell vector fields of section IV-D (host side, numpy).
+
+Face fields (one constant vector per face slot, see `_pack._face_slots`):
+
+* `"normal"`: perpendicular to the face - inward, outward on the exit face
+  (the paper's default; admissible by construction);
+* `"toward-exit"`: aim from the face's centroid at the cell's exit-face centroid
+  (the goal in the goal cell; for a face the plan crosses, at the exit of the cell
+  the trajectory enters), as much as the constraints allow: short paths;
+* `"away-from-exit"`: the opposite direction, as far as allowed: fewer sharp turns;
+* `"centroid"`: aim at the centroid of the cell the face field pushes into.
+
+Each desired direction is made admissible as the paper says: it is projected onto
+each violated constraint `a . V >= m` in turn (repeated until none is violated),
+then, if that did not converge, moved along the great circle toward the
+perpendicular vector (which is always admissible) just far enough. The constraints
+of a slot are those of Definition 3 in EVERY cell using it (both cells of a
+crossed face), plus the goal-cell cone condition; `m = min(margin, a . V_normal / 2)`,
+so the result is strictly admissible with margin > 0.
+
+Cell fields (the attractor p of `unit(p - x)` per intermediate cell):
+
+* `"exit-centroid"` (default): the exit face's centroid;
+* `"exit-point"`: a point of the exit face, `(1 - t) y_0 + t y_1` for its first and
+  last vertex, `t = exit_point` in [0, 1];
+* `"beyond-exit"`: the exit centroid moved `depth` cell diameters along the exit
+  face's outward normal, clamped to 90 % of the largest admissible step (p must stay
+  inside every other face's half-space, Proposition 2);
+* `"constant"`: where the cell minus its exit face is unbounded in a direction `u`
+  with `u . n_e > 0` (a small LP), the attractor is put `constant_distance` cell
+  diameters along the most exit-aligned such `u` beyond the exit centroid: the
+  field is then constant to within ~1 / constant_distance rad (the kernel has one
+  cell-field form, `unit(p - x)`). Other cells keep the exit centroid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._complex import CellComplex
+from ._pack import _face_slots, default_attractors
+from ._plan import Plan
+
+__all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "attractors", "DEFAULT_OPTIONS"]
+
+FACE_FIELDS = ("normal", "toward-exit", "away-from-exit", "centroid")
+CELL_FIELDS = ("exit-centroid", "exit-point", "beyond-exit", "constant")
+DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0)
+
+
+def _unit(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
+
+
+def _diameters(cx: CellComplex) -> np.ndarray:
+    return np.array([float(np.ptp(v, axis=0).max()) or 1.0 for v in cx.vertices])
+
+
+def _row_constraints(cx: CellComplex, plan: Plan, row: int) -> list[np.ndarray]:
+    """Unit constraint normals a (a . V > 0 needed) of one face row (cell c, face j)."""
+    c, j = int(cx.face_cell[row]), int(cx.face_local[row])
+    n = cx.face_normal[row]
+    if not plan.reachable[c]:
+        return [-n]
+    if c == plan.goal_cell:
+        fv = np.asarray(cx.face_vertices[c][j])
+        return [-n] + list(_unit(plan.goal - fv))
+    e = int(plan.exit_face[c])
+    if j == e:
+        return [n]
+    ne = cx.normals[c][e]
+    return [-n, _unit(ne - n)]
+
+
+def _target(cx: CellComplex, plan: Plan, cell: int, kind: str) -> np.ndarray:
+    if kind == "centroid":
+        return cx.centroids[cell]
+    if cell == plan.goal_cell:
+        return plan.goal
+    e = int(plan.exit_face[cell])
+    if e < 0:
+        return cx.centroids[cell]
+    return cx.face_centroid(cell, e)
+
+
+def admissible(desired, A, amask, v0, margin, iters: int = 50):
+    """Make each row of `desired (S, d)` satisfy `a . unit(V) >= m` for the unit
+    constraint normals `A (S, K, d)` (real where `amask (S, K)`), given admissible
+    `v0 (S, d)`. Returns unit vectors (vectorised over S)."""
+    m = np.where(amask, np.minimum(margin, 0.5 * np.einsum("skd,sd->sk", A, v0)), -np.inf)
+    V = _unit(np.where(np.linalg.norm(desired, axis=1, keepdims=True) > 0, desired, v0))
+    for _ in range(iters):
+        any_bad = False
+        for k in range(A.shape[1]):
+            short = np.where(amask[:, k], m[:, k] - np.einsum("sd,sd->s", A[:, k], V), -1.0)
+            bad = short > 0
+            if bad.any():
+                any_bad = True
+                V = np.where(bad[:, None], _unit(V + 1.01 * short[:, None] * A[:, k]), V)
+        if not any_bad:
+            break
+
+    def feasible(W):
+        return np.all(np.einsum("skd,sd->sk", A, _unit(W)) >= m - 1e-12, axis=1)
+
+    ok = feasible(V)
+    if not ok.all():  # bisection along the segment to v0 (the feasible set is a convex cone)
+        lo, hi = np.zeros(len(V)), np.ones(len(V))
+        for _ in range(40):
+            t = 0.5 * (lo + hi)
+            f = feasible((1 - t[:, None]) * V + t[:, None] * v0)
+            hi = np.where(f, t, hi)
+            lo = np.where(f, lo, t)
+        V = np.where(ok[:, None], V, _unit((1 - hi[:, None]) * V + hi[:, None] * v0))
+    return _unit(V)
+
+
+def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2):
+    """Face vectors `(S, d)` of a named family (host side; rows as `face_slot`)."""
+    if family not in FACE_FIELDS:
+        raise ValueError(f"face_field must be one of {FACE_FIELDS} or an (S, d) array, got {family!r}")
+    slot, v0, shared = _face_slots(cx, plan)
+    if family == "normal":
+        return v0
+    S, d = v0.shape
+    rows_of = [[] for _ in range(S)]
+    for r, s in enumerate(slot):
+        rows_of[s].append(r)
+    cons = [sum((_row_constraints(cx, plan, r) for r in rows), []) for rows in rows_of]
+    K = max(len(a) for a in cons)
+    A = np.zeros((S, K, d))
+    amask = np.zeros((S, K), bool)
+    for s, a in enumerate(cons):
+        A[s, : len(a)] = a
+        amask[s, : len(a)] = True
+    kind = "centroid" if family == "centroid" else "exit"
+    desired = np.zeros((S, d))
+    for s, rows in enumerate(rows_of):
+        r = rows[0]
+        c, j = int(cx.face_cell[r]), int(cx.face_local[r])
+        into = c
+        if shared[s]:  # pushes into the cell that does NOT exit through it
+            for r2 in rows:
+                c2, j2 = int(cx.face_cell[r2]), int(cx.face_local[r2])
+                if plan.exit_face[c2] != j2:
+                    into = c2
+        desired[s] = _target(cx, plan, into, kind) - cx.face_centroids[r]
+    if family == "away-from-exit":
+        desired = -desired
+    return admissible(_unit(desired), A, amask, v0, margin)
+
+
+def _constant_direction(normals, e):
+    """Most exit-aligned u with n_f . u <= 0 (f != e), |u_i| <= 1; None if u . n_e ~ 0."""
+    from scipy.optimize import linprog
+
+    d = normals.shape[1]
+    others = np.delete(normals, e, axis=0)
+    res = linprog(-normals[e], A_ub=others, b_ub=np.zeros(len(others)), bounds=[(-1, 1)] * d)
+    if not res.success or -res.fun < 1e-6:
+        return None
+    u = _unit(res.x)
+    if np.max(others @ u) > 1e-12:
+        return None
+    return u
+
+
+def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, exit_point=0.25,
+               depth=0.25, constant_distance=100.0):
+    """Attractors `(C, d)` of a named cell-field family (host side)."""
+    if family not in CELL_FIELDS:
+        raise ValueError(f"cell_field must be one of {CELL_FIELDS} or a (C, d) array, got {family!r}")
+    att = default_attractors(cx, plan)
+    if family == "exit-centroid":
+        return att
+    if not 0 <= exit_point <= 1:
+        raise ValueError(f"exit_point must be in [0, 1], got {exit_point}")
+    diam = _diameters(cx)
+    for c in np.flatnonzero(plan.exit_face >= 0):
+        e = int(plan.exit_face[c])
+        n, o = cx.normals[c], cx.offsets[c]
+        ce = cx.face_centroid(c, e)
+        if family == "exit-point":
+            fv = np.asarray(cx.face_vertices[c][e])
+            att[c] = (1 - exit_point) * fv[0] + exit_point * fv[-1]
+        elif family == "beyond-exit":
+            dots = np.delete(n @ n[e], e)
+            room = np.delete(o - n @ ce, e)
+            step = np.where(dots > 1e-12, room / np.where(dots > 1e-12, dots, 1.0), np.inf)
+            t = min(depth * diam[c], 0.9 * float(step.min()))
+            att[c] = ce + max(t, 0.0) * n[e]
+        else:  # constant
+            u = _constant_direction(n, e)
+            if u is not None:
+                att[c] = ce + constant_distance * diam[c] * u
+    return att
+
+
+def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None,
+                   strict: bool = False):
+    """Replace a packed field's parameters by the named families (or user arrays),
+    record the choice in `field.info.options`, and with `strict` certify it (host side)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    cx, plan = field.info.complex, field.info.plan
+    opts = dict(DEFAULT_OPTIONS)
+    unknown = set(field_options or {}) - set(opts)
+    if unknown:
+        raise ValueError(f"unknown field_options {sorted(unknown)}; expected some of {sorted(opts)}")
+    opts.update(field_options or {})
+    params = field.params
+    dtype = field.dtype
+    if isinstance(face_field, str):
+        if face_field != "normal":
+            fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
+            params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
+    else:
+        fv = np.asarray(face_field, dtype=np.float64)
+        if fv.shape != tuple(params.face_vectors.shape):
+            raise ValueError(f"face_field array must have shape {tuple(params.face_vectors.shape)} "
+                             f"(one row per face slot), got {fv.shape}")
+        params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
+    if isinstance(cell_field, str):
+        if cell_field != "exit-centroid":
+            att = attractors(cx, plan, cell_field, exit_point=opts["exit_point"], depth=opts["depth"],
+                             constant_distance=opts["constant_distance"])
+            params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
+    else:
+        att = np.asarray(cell_field, dtype=np.float64)
+        if att.shape != tuple(params.attractor.shape):
+            raise ValueError(f"cell_field array must have shape {tuple(params.attractor.shape)} "
+                             f"(one attractor per cell), got {att.shape}")
+        params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
+    options = dict(field.info.options)
+    options.update(
+        face_field=face_field if isinstance(face_field, str) else "custom",
+        cell_field=cell_field if isinstance(cell_field, str) else "custom",
+        field_options=opts,
+    )
+    info = dataclasses.replace(field.info, options=options)
+    out = dataclasses.replace(field, params=params, info=info)
+    if strict:
+        from ._certify import CertificationError, certify
+
+        cert = certify(out)
+        if not cert.ok:
+            raise CertificationError(
+                "the field does not carry the guarantee (strict=True):\n" + cert.summary()
+            )
+    return out

@@ -1,0 +1,222 @@
+"""certify(): every default field certifies; each hand-broken condition is reported
+with the right cell, face and condition; strict=True refuses; region vertices are exact."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import shapely
+import jax.numpy as jnp
+
+import jaxfield as jf
+from jaxfield._certify import region_vertices
+from maps import ALL_MAPS
+
+
+@pytest.fixture(scope="module")
+def rooms():
+    env = ALL_MAPS["rooms"]()
+    return env, jf.build_field(env)
+
+
+def _with(field, attractor=None, face_vectors=None, **geom):
+    p = field.params
+    if attractor is not None:
+        p = dataclasses.replace(p, attractor=jnp.asarray(attractor, field.dtype))
+    if face_vectors is not None:
+        p = dataclasses.replace(p, face_vectors=jnp.asarray(face_vectors, field.dtype))
+    g = dataclasses.replace(field.geometry, **{k: jnp.asarray(v) for k, v in geom.items()})
+    return dataclasses.replace(field, params=p, geometry=g)
+
+
+def _found(cert, cell, face, condition):
+    return any(v.cell == cell and v.face == face and v.condition == condition for v in cert.violations)
+
+
+def _intermediate_with_intermediate_successor(field):
+    plan = field.info.plan
+    for c in np.flatnonzero(plan.exit_face >= 0):
+        m = plan.successor[c]
+        if m != plan.goal_cell:
+            return int(c), int(plan.exit_face[c]), int(m)
+    raise AssertionError("no such cell")
+
+
+@pytest.mark.parametrize("method", ["convex", "triangles", "trapezoids"])
+@pytest.mark.parametrize("name", sorted(ALL_MAPS))
+def test_default_field_certifies(name, method):
+    field = jf.build_field(ALL_MAPS[name](), method=method)
+    cert = jf.certify(field)
+    assert cert.ok, cert.summary()
+    assert cert.min_margin >= 0 and not cert.violations
+    assert cert.n_cells_checked == field.n_cells - field.info.plan.n_unreachable
+    assert {"plan", "def3-exit", "def3-inward", "def3-bisector", "prop2-exit", "prop2-side",
+            "goal-inward", "goal-cone", "goal-zero", "thm1-bisector"} <= set(cert.margins)
+
+
+def test_attractor_inside_cell_is_reported(rooms):
+    _, field = rooms
+    c, e, _ = _intermediate_with_intermediate_successor(field)
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = field.info.complex.centroids[c]
+    cert = jf.certify(_with(field, attractor=att))
+    assert not cert.ok
+    assert _found(cert, c, e, "prop2-exit"), cert.summary()
+    assert {v.cell for v in cert.violations} == {c}
+    v = next(v for v in cert.violations if v.condition == "prop2-exit")
+    assert v.margin < 0 and f"cell {c}" in v.message and "exit face" in v.message
+
+
+def test_attractor_beyond_side_face_is_reported(rooms):
+    _, field = rooms
+    c, e, _ = _intermediate_with_intermediate_successor(field)
+    cx = field.info.complex
+    j = next(j for j in range(cx.face_counts[c]) if j != e)
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = cx.face_centroid(c, e) + 0.5 * (cx.offsets[c][j] - cx.normals[c][j] @ cx.face_centroid(c, e) + 1.0) * cx.normals[c][j] * 2
+    cert = jf.certify(_with(field, attractor=att))
+    assert _found(cert, c, j, "prop2-side"), cert.summary()
+    assert {v.cell for v in cert.violations} == {c}
+
+
+def test_outward_face_field_on_boundary_face_is_reported(rooms):
+    _, field = rooms
+    cx, plan = field.info.complex, field.info.plan
+    slot = np.asarray(field.geometry.face_slot)
+    c = next(c for c in np.flatnonzero(plan.exit_face >= 0) if np.any(cx.neighbors[c] < 0))
+    j = int(np.flatnonzero(cx.neighbors[c] < 0)[0])
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[slot[c, j]] = cx.normals[c][j]  # outward
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert _found(cert, c, j, "def3-inward"), cert.summary()
+    assert {(v.cell, v.face) for v in cert.violations} == {(c, j)}
+
+
+def test_exit_face_field_pointing_back_is_reported_in_both_cells(rooms):
+    _, field = rooms
+    c, e, m = _intermediate_with_intermediate_successor(field)
+    cx = field.info.complex
+    mj = int(cx.neighbor_faces[c][e])
+    slot = np.asarray(field.geometry.face_slot)
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[slot[c, e]] = -cx.normals[c][e]
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert _found(cert, c, e, "def3-exit"), cert.summary()
+    assert _found(cert, m, mj, "def3-inward"), cert.summary()
+
+
+def test_face_field_good_for_one_cell_bad_for_its_neighbour(rooms):
+    """Out of the exiting cell (fine there), inward in the entering cell, but across
+    the entering cell's bisector with ITS exit face: only the neighbour is violated."""
+    _, field = rooms
+    cx, plan = field.info.complex, field.info.plan
+    slot = np.asarray(field.geometry.face_slot)
+    for c in np.flatnonzero(plan.exit_face >= 0):
+        e, m = int(plan.exit_face[c]), int(plan.successor[c])
+        if m == plan.goal_cell:
+            continue
+        ne, nem = cx.normals[c][e], cx.normals[m][plan.exit_face[m]]
+        w = np.array([-ne[1], ne[0]])
+        if abs(w @ nem) > 0.2:
+            break
+    T = 2 * (1 + ne @ nem) / abs(w @ nem)
+    v = ne - np.sign(w @ nem) * T * w
+    assert v @ ne > 0 and v @ (nem + ne) < 0
+    mj = int(cx.neighbor_faces[c][e])
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[slot[c, e]] = v
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert not cert.ok
+    assert _found(cert, m, mj, "def3-bisector"), cert.summary()
+    assert all(v.cell == m for v in cert.violations), cert.summary()
+    assert "shared" in cert.violations[0].message
+
+
+def test_plan_cycle_is_reported(rooms):
+    _, field = rooms
+    c, e, m = _intermediate_with_intermediate_successor(field)
+    ex = np.asarray(field.geometry.exit_face).copy()
+    ex[m] = field.info.complex.neighbor_faces[c][e]  # m now exits back into c
+    cert = jf.certify(_with(field, exit_face=ex.astype(np.int32)))
+    cyc = [v for v in cert.violations if v.condition == "plan"]
+    assert cyc and "cycle" in cyc[0].message, cert.summary()
+    assert {c, m} <= {v.cell for v in cyc}
+
+
+def test_unshared_crossed_face_is_reported(rooms):
+    _, field = rooms
+    c, e, m = _intermediate_with_intermediate_successor(field)
+    mj = int(field.info.complex.neighbor_faces[c][e])
+    slot = np.asarray(field.geometry.face_slot).copy()
+    other = int(slot[c, (e + 1) % field.info.complex.face_counts[c]])
+    slot[m, mj] = other
+    cert = jf.certify(_with(field, face_slot=slot.astype(np.int32)))
+    assert _found(cert, c, e, "shared-face"), cert.summary()
+
+
+def test_goal_cell_conditions_fire(rooms):
+    _, field = rooms
+    cx, plan = field.info.complex, field.info.plan
+    g = plan.goal_cell
+    slot = np.asarray(field.geometry.face_slot)
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[slot[g, 0]] = cx.normals[g][0]  # outward
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert _found(cert, g, 0, "goal-inward") and _found(cert, g, 0, "goal-cone")
+    # inward but sliding along the face, away from the goal at one end of the face
+    n = cx.normals[g][1]
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[slot[g, 1]] = -0.05 * n + np.array([-n[1], n[0]])
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert _found(cert, g, 1, "goal-cone"), cert.summary()
+    assert not _found(cert, g, 1, "goal-inward")
+    cert = jf.certify(_with(field, goal_radius=jnp.asarray(10.0, field.dtype)))
+    assert _found(cert, g, -1, "goal-radius")
+
+
+def test_zero_face_vector_is_reported(rooms):
+    _, field = rooms
+    fv = np.asarray(field.params.face_vectors).copy()
+    fv[3] = 0
+    cert = jf.certify(_with(field, face_vectors=fv))
+    assert any(v.condition == "face-vector" for v in cert.violations)
+
+
+def test_strict_refuses_user_parameters(rooms):
+    env, field = rooms
+    att = np.asarray(field.params.attractor).copy()
+    c, _, _ = _intermediate_with_intermediate_successor(field)
+    att[c] = field.info.complex.centroids[c]
+    with pytest.raises(jf.CertificationError, match="prop2-exit|exit face"):
+        jf.build_field(env, cell_field=att, strict=True)
+    loose = jf.build_field(env, cell_field=att)  # not strict: built, reported by certify
+    assert not jf.certify(loose).ok
+    assert jf.certify(jf.build_field(env, strict=True)).ok
+
+
+def test_region_vertices_are_the_voronoi_regions():
+    env = ALL_MAPS["clutter"]()
+    cx = jf.decompose(env)
+    rng = np.random.default_rng(0)
+    for c in rng.choice(cx.n_cells, 10, replace=False):
+        n, o, v = cx.normals[c], cx.offsets[c], cx.vertices[c]
+        regions = [shapely.Polygon(region_vertices(n, o, v, j)) for j in range(len(o))]
+        cell = shapely.Polygon(v)
+        assert abs(sum(r.area for r in regions) - cell.area) < 1e-9 * max(cell.area, 1)
+        pts = np.asarray(v).mean(0) + (rng.random((200, 2)) - 0.5) * np.ptp(v, axis=0)
+        pts = pts[shapely.contains_xy(cell, pts[:, 0], pts[:, 1])]
+        nearest = np.argmin(o - pts @ n.T, axis=1)
+        for p, j in zip(pts, nearest):
+            assert regions[j].distance(shapely.Point(p)) < 1e-9
+
+
+def test_check_field_samples(rooms):
+    env, field = rooms
+    chk = jf.check_field(field, n=24, seed=1, steps=3000)
+    assert chk.ok and chk.collisions == 0 and chk.success_rate == 1.0
+    assert chk.min_clearance > 0 and chk.continuity_defect < 1e-5
+    # a field with an attractor moved beyond a side face: rollouts report it
+    att = np.asarray(field.params.attractor).copy()
+    bad = dataclasses.replace(field, params=dataclasses.replace(
+        field.params, attractor=jnp.asarray(att + 50.0, field.dtype)))
+    assert not jf.certify(bad).ok
