@@ -56,6 +56,10 @@ def build_field(
     plan: str = "dijkstra",
     goal_radius: float | None = None,
     buckets_per_cell: float = 2.0,
+    face_field="normal",
+    cell_field="exit-centroid",
+    strict: bool = False,
+    field_options: dict | None = None,
 ) -> Field:
     """Build the smooth feedback field of section IV of the main paper.
 
@@ -65,6 +69,17 @@ def build_field(
     to the goal are unreachable (NaN field); `field.info.plan.n_unreachable`
     counts them. Face fields are perpendicular (inward, outward on exit faces),
     cell fields aim at the exit face's centroid, the goal cell's at the goal.
+
+    Field families (section IV-D; see `jaxfield._fields`): `face_field` is one of
+    "normal" (default), "toward-exit", "away-from-exit", "centroid", or an
+    `(S, d)` array of face vectors (one per `face_slot` row); `cell_field` is one
+    of "exit-centroid" (default), "exit-point", "beyond-exit", "constant", or a
+    `(C, d)` array of attractors. `field_options` tunes them: `margin` (0.2, the
+    cosine margin the projected face fields keep), `exit_point` (0.25, position
+    along the exit face), `depth` (0.25 cell diameters beyond the exit face),
+    `constant_distance` (100 cell diameters). With `strict=True` the field is
+    certified (`jaxfield.certify`) and a field that breaks a condition raises
+    `CertificationError` listing the violations.
     """
     env = None if isinstance(env_or_complex, CellComplex) else env_or_complex
     if env is not None and not hasattr(env, "free"):  # a bare shapely (Multi)Polygon
@@ -102,7 +117,7 @@ def build_field(
             UnreachableCellsWarning,
             stacklevel=2,
         )
-    return pack(
+    field = pack(
         cx,
         pl,
         environment=env,
@@ -110,63 +125,106 @@ def build_field(
         buckets_per_cell=buckets_per_cell,
         build_seconds=seconds,
     )
+    from ._fields import apply_families
+
+    return apply_families(field, face_field, cell_field, field_options, strict)
 
 
 def _points(field: Field, points):
     """Points as an `(N, d)` array of the field's dtype, plus the leading shape."""
-    p = jnp.asarray(points)
+    p = points if isinstance(points, jax.Array) else jnp.asarray(points)
     d = field.dim
     if p.ndim == 0 or p.shape[-1] != d:
         raise ValueError(f"points must have shape (..., {d}), got {tuple(p.shape)}")
     if not jnp.issubdtype(p.dtype, jnp.floating) and not jnp.issubdtype(p.dtype, jnp.integer):
         raise ValueError(f"points must be numeric, got dtype {p.dtype}")
     lead = p.shape[:-1]
-    return p.reshape(-1, d).astype(field.dtype), lead
+    if p.ndim != 2:
+        p = p.reshape(-1, d)
+    if p.dtype != field.dtype:
+        p = p.astype(field.dtype)
+    return p, lead
 
 
-@jax.jit
-def _locate(field: Field, points):
+def _locate_body(field: Field, points):
     return locate_points(field.geometry, points)
 
 
-@jax.jit
-def _evaluate_cells(field: Field, points, cells):
+def _evaluate_cells_body(field: Field, points, cells):
     return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(
         field.geometry, field.params, points, cells
     )
 
 
-@jax.jit
-def _evaluate(field: Field, points):
+def _evaluate_body(field: Field, points):
     cells = locate_points(field.geometry, points)
-    return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(
-        field.geometry, field.params, points, cells
-    )
+    return _evaluate_cells_body(field, points, cells)
 
 
-def locate(field: Field, points) -> jax.Array:
+_locate = jax.jit(_locate_body)
+_evaluate_cells = jax.jit(_evaluate_cells_body)
+_evaluate = jax.jit(_evaluate_body)
+
+
+def _mesh_for(mesh, *arrays):
+    """The mesh to split over: the one given, or that of an input already split
+    over several devices (NamedSharding); None for the single-device path."""
+    if mesh is not None:
+        return mesh
+    from ._shard import mesh_of
+
+    for a in arrays:
+        m = mesh_of(a)
+        if m is not None:
+            return m
+    return None
+
+
+def locate(field: Field, points, *, mesh=None) -> jax.Array:
     """Cell id of each point, `(...,)` int32; -1 outside the free space.
 
     Uses the bucket grid built at packing time (not a scan over cells).
     Jitted; pure function of `(field, points)`.
+
+    `mesh` (a `jax.sharding.Mesh`, e.g. `jaxfield.make_mesh()`) splits the points
+    over its devices with the field replicated; points already split over several
+    devices (a `NamedSharding`) use their own mesh. Results are identical to the
+    single-device call (see `docs/scale.md`).
     """
     p, lead = _points(field, points)
-    return _locate(field, p).reshape(lead)
+    m = _mesh_for(mesh, p)
+    if m is None:
+        c = _locate(field, p)
+    else:
+        from ._shard import sharded_call
+
+        c = sharded_call(_locate_body, m, field, (p,))
+    return c.reshape(lead) if len(lead) != 1 else c
 
 
-def evaluate(field: Field, points, cells=None) -> jax.Array:
+def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
     """The field at `points (..., d)`: unit vectors (decaying to 0 at the goal).
 
     Rows for points outside the free space or in cells not connected to the
     goal are NaN. `cells` (same leading shape, int) skips point location when the
     caller knows each point's cell. Jitted; pure function of `(field, points)`.
+
+    `mesh` splits the points over several devices as in `locate`.
     """
     p, lead = _points(field, points)
-    if cells is None:
-        v = _evaluate(field, p)
-    else:
+    c = None
+    if cells is not None:
         c = jnp.asarray(cells, dtype=jnp.int32).reshape(-1)
         if c.shape[0] != p.shape[0]:
             raise ValueError(f"cells must have shape {lead}, got {tuple(jnp.shape(cells))}")
-        v = _evaluate_cells(field, p, c)
-    return v.reshape(*lead, field.dim)
+    m = _mesh_for(mesh, p, c)
+    if m is None:
+        v = _evaluate(field, p) if c is None else _evaluate_cells(field, p, c)
+    else:
+        from ._shard import sharded_call
+
+        if c is None:
+            v = sharded_call(_evaluate_body, m, field, (p,))
+        else:
+            v = sharded_call(_evaluate_cells_body, m, field, (p, c))
+    return v.reshape(*lead, field.dim) if len(lead) != 1 else v

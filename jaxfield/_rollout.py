@@ -1,22 +1,25 @@
 """Integration of many trajectories dx/dt = V(x) with cell tracking.
 
-Fixed-step RK4 in `lax.scan` (with substeps where a step would leave the
-free space, see `_safe_step`). The cell of every stage point is found by one
-step of the adjacency walk from the trajectory's current cell (the cell and
-its neighbours); only when some point of the batch is lost to the walk (a step
-longer than a cell) does the batch fall back to the bucket grid, behind a
-batch-level `lax.cond`, so the common step never pays for global location.
+Fixed-step RK4 (or Heun, Euler) in `lax.scan` (with substeps where a step
+would leave the free space, see `_safe_step`). The cell of every stage point is
+found by one step of the adjacency walk from the trajectory's current cell (the
+cell and its neighbours); only the points lost to the walk (a step longer than
+a cell) are located with the bucket grid, and only the suspect trajectories are
+redone with substeps: both gather their rows into small fixed-size passes
+(`_on_subset`), so the common step never pays for them and a rare one pays in
+proportion to the rows that need it, not to the batch.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import PartitionSpec as P
 
-from ._kernel import vector_at
+from ._kernel import slack_at, vector_at
 from ._locate import locate_points, walk_point
 from ._types import Field
 
@@ -50,18 +53,69 @@ class Rollout:
         return jnp.arange(t) * self.dt
 
 
-def _track(geom, points, cells):
+def _subset_size(n: int) -> int:
+    """Rows per pass of `_on_subset`: a small fraction of the batch (static)."""
+    return int(max(1, min(n, max(32, n // 32))))
+
+
+def _on_subset(mask, fn, inputs, outputs, compact=True, size=None):
+    """`outputs` with the rows where `mask` holds replaced by `fn(*inputs[rows])`.
+
+    With `compact`, the selected rows are gathered into passes of a fixed size
+    (`size`, default `_subset_size`) in a `while_loop` that runs no pass when no
+    row is selected, so an expensive branch (global location, substeps, the step
+    itself once most trajectories are done) costs in proportion to the rows that
+    need it, not to the batch. Row results do not depend on the other rows.
+    Without `compact` (the reverse-differentiable path), `fn` runs on the whole
+    batch behind a batch-level `lax.cond`."""
+    if not compact:
+        def full(outs):
+            got = fn(*inputs)
+            sel = lambda o: mask.reshape(mask.shape + (1,) * (o.ndim - 1))  # noqa: E731
+            return tuple(jnp.where(sel(o), g, o) for o, g in zip(outs, got))
+
+        return jax.lax.cond(jnp.any(mask), full, lambda o: o, tuple(outputs))
+    n = mask.shape[0]
+    size = _subset_size(n) if size is None else int(min(n, size))
+
+    def more(state):
+        return jnp.any(state[0])
+
+    def body(state):
+        todo, outs = state
+        (idx,) = jnp.nonzero(todo, size=size, fill_value=0)
+        real = jnp.arange(size) < jnp.sum(todo)
+        got = fn(*[a[idx] for a in inputs])
+        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
+        outs = tuple(o.at[idx].set(g, mode="drop") for o, g in zip(outs, got))
+        return todo.at[idx].set(False, mode="drop"), outs
+
+    return jax.lax.while_loop(more, body, (mask, tuple(outputs)))[1]
+
+
+def _walk(geom, points, cells):
+    return jax.vmap(walk_point, in_axes=(None, 0, 0))(geom, points, cells)
+
+
+def _track(geom, points, cells, compact=True):
     """Cells of `points (N, d)` near `cells (N,)`, and whether the walk found them.
 
-    One walk step (the cell and its neighbours); only if that lost a point does
-    the batch use the bucket grid, behind a batch-level `lax.cond`."""
-    walked = jax.vmap(walk_point, in_axes=(None, 0, 0))(geom, points, cells)
+    One walk step (the cell and its neighbours); only the points that walk lost
+    are located with the bucket grid. With `compact`, a point strictly inside its
+    current cell keeps it without looking at the neighbours (the walk would pick
+    it too: a face neighbour lies beyond the shared face, so its slack is >= 0),
+    and only the other points walk."""
+    if compact:
+        safe = jnp.where(cells >= 0, cells, 0)
+        slack = jax.vmap(slack_at, in_axes=(None, 0, 0))(geom, points, safe)
+        stay = (cells >= 0) & (slack < 0)
+        (walked,) = _on_subset(~stay & (cells >= 0), lambda p, c: (_walk(geom, p, c),),
+                               (points, cells), (jnp.where(stay, cells, -1),))
+    else:
+        walked = _walk(geom, points, cells)
     lost = (walked < 0) & jnp.all(jnp.isfinite(points), axis=1)
-    found = jax.lax.cond(
-        jnp.any(lost),
-        lambda: jnp.where(lost, locate_points(geom, points), walked),
-        lambda: walked,
-    )
+    (found,) = _on_subset(lost, lambda p: (locate_points(geom, p),), (points,), (walked,),
+                          compact)
     return found, walked >= 0
 
 
@@ -69,70 +123,130 @@ def _velocity(geom, params, points, cells):
     return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(geom, params, points, cells)
 
 
-def _rk4(geom, params, x, c, dt):
+def _rk4(geom, params, x, c, dt, compact=True):
     """One RK4 step. `ok` says every stage point and the result lie in the current
     cell or a neighbour: a step that jumps over a whole (thin) cell is suspect,
-    since the field may turn inside that cell."""
+    since the field may turn inside that cell.
+
+    Stages 2-4 (y = x + a dt k_prev, tracked from the current cell) run in a
+    `fori_loop`, so the tracking code is compiled once, not three times."""
     k1 = _velocity(geom, params, x, c)
-    y = x + 0.5 * dt * k1
-    cy, ok2 = _track(geom, y, c)
-    k2 = _velocity(geom, params, y, cy)
-    y = x + 0.5 * dt * k2
-    cy, ok3 = _track(geom, y, c)
-    k3 = _velocity(geom, params, y, cy)
-    y = x + dt * k3
-    cy, ok4 = _track(geom, y, c)
-    k4 = _velocity(geom, params, y, cy)
-    x_new = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    c_new, ok5 = _track(geom, x_new, c)
-    ok = ok2 & ok3 & ok4 & ok5 & jnp.all(jnp.isfinite(x_new), axis=1)
+    a = jnp.asarray([0.5, 0.5, 1.0], x.dtype)
+    w = jnp.asarray([2.0, 2.0, 1.0], x.dtype)
+
+    def stage(s, carry):
+        k, acc, ok = carry
+        y = x + a[s] * dt * k
+        cy, oks = _track(geom, y, c, compact)
+        k = _velocity(geom, params, y, cy)
+        return k, acc + w[s] * k, ok & oks
+
+    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)))
+    x_new = x + (dt / 6) * acc
+    c_new, ok5 = _track(geom, x_new, c, compact)
+    ok = ok & ok5 & jnp.all(jnp.isfinite(x_new), axis=1)
     return x_new, c_new, ok
 
 
-def _substeps(geom, params, x, c, dt, n):
-    """n RK4 steps of dt/n; a substep that would leave the free space is not taken."""
+def _heun(geom, params, x, c, dt, compact=True):
+    """One step of Heun's method (explicit trapezoid, 2nd order); `ok` as in `_rk4`."""
+    k1 = _velocity(geom, params, x, c)
+    y = x + dt * k1
+    cy, ok2 = _track(geom, y, c, compact)
+    k2 = _velocity(geom, params, y, cy)
+    x_new = x + (0.5 * dt) * (k1 + k2)
+    c_new, ok3 = _track(geom, x_new, c, compact)
+    return x_new, c_new, ok2 & ok3 & jnp.all(jnp.isfinite(x_new), axis=1)
 
-    def body(_, carry):
+
+def _euler(geom, params, x, c, dt, compact=True):
+    """One explicit Euler step (1st order); `ok` as in `_rk4`."""
+    x_new = x + dt * _velocity(geom, params, x, c)
+    c_new, ok = _track(geom, x_new, c, compact)
+    return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
+
+
+INTEGRATORS = {"rk4": _rk4, "heun": _heun, "euler": _euler}
+
+
+def _substeps(geom, params, x, c, dt, n, method=_rk4, compact=True):
+    """n steps of dt/n (`n` may be traced); a substep that would leave the free
+    space is not taken."""
+    h = dt / (n if isinstance(n, int) else jnp.asarray(n, x.dtype))
+
+    def body_h(_, carry):
         x, c, ok_all = carry
-        x1, c1, ok = _rk4(geom, params, x, c, dt / n)
+        x1, c1, ok = method(geom, params, x, c, h, compact)
         inside = (c1 >= 0) & jnp.all(jnp.isfinite(x1), axis=1)
         return jnp.where(inside[:, None], x1, x), jnp.where(inside, c1, c), ok_all & ok
 
-    return jax.lax.fori_loop(0, n, body, (x, c, jnp.ones(c.shape, bool)))
+    return jax.lax.fori_loop(0, n, body_h, (x, c, jnp.ones(c.shape, bool)))
 
 
-def _safe_step(geom, params, x, c, dt, refine=(8, 64)):
-    """One RK4 step of dt; trajectories whose step is suspect (left the free space,
+def _safe_step(geom, params, x, c, dt, refine=(8, 64), method=_rk4, compact=True):
+    """One step of dt; trajectories whose step is suspect (left the free space,
     or jumped past the neighbours of the current cell - a step too long for a thin
-    cell or a sharp corner) are redone with 8, then 64 substeps. Each retry is
-    behind a batch-level `lax.cond`, so it costs nothing unless some trajectory
-    needs it. A substep that would leave the free space is not taken."""
-    x1, c1, ok = _rk4(geom, params, x, c, dt)
-    for n in refine:
+    cell or a sharp corner) are redone with 8, then 64 substeps. Each retry runs
+    on the suspect rows only (`_on_subset`), so it costs nothing unless some
+    trajectory needs it. A substep that would leave the free space is not taken."""
+    x1, c1, ok = method(geom, params, x, c, dt, compact)
+
+    # the refinement levels in a fori_loop with a traced substep count: the
+    # substep code is compiled once for all levels. The redone rows are few:
+    # plain (uncompacted) tracking inside keeps the compiled program small
+    def level(i, state):
+        x1, c1, ok = state
+        n = jnp.asarray(refine)[i]
         bad = ~ok & (c >= 0)
+        redo = lambda xb, cb: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
+        return _on_subset(bad, redo, (x, c), (x1, c1, ok), compact)
 
-        def redo(args, n=n, bad=bad):
-            x1, c1, ok = args
-            xs, cs, oks = _substeps(geom, params, x, c, dt, n)
-            return (jnp.where(bad[:, None], xs, x1), jnp.where(bad, cs, c1), jnp.where(bad, oks, ok))
-
-        x1, c1, ok = jax.lax.cond(jnp.any(bad), redo, lambda a: a, (x1, c1, ok))
+    if compact:
+        x1, c1, _ = jax.lax.fori_loop(0, len(refine), level, (x1, c1, ok))
+    else:  # static substep counts: fori_loops with static bounds are scans (differentiable)
+        for n in refine:
+            bad = ~ok & (c >= 0)
+            redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
+            x1, c1, ok = _on_subset(bad, redo, (x, c), (x1, c1, ok), False)
     return x1, c1
 
 
-@partial(jax.jit, static_argnames=("steps", "save_every", "stop_when_done"))
-def _rollout(field, starts, dt, goal_tol, steps, save_every, stop_when_done):
+def _active_pass(n: int) -> int:
+    """Rows per pass over the still-moving trajectories (static): an eighth of
+    the batch, so that once most have arrived a step costs a pass or two."""
+    return int(min(n, max(256, -(-n // 8))))
+
+
+def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_done,
+                  integrator="rk4", summary_only=False):
+    """The rollout of one batch (not jitted here: `_rollout` jits it, the sharded
+    path runs it per device under `shard_map`)."""
     geom, params = field.geometry, field.params
+    method = INTEGRATORS[integrator]
     c0 = locate_points(geom, starts)
     d0 = jnp.linalg.norm(starts - geom.goal, axis=1)
     reached0 = (d0 <= goal_tol) & (c0 >= 0)
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
 
+    # the fixed-length scan stays reverse-differentiable (no while_loops inside);
+    # otherwise only the still-moving rows are stepped, in passes (`_on_subset`)
+    compact = bool(stop_when_done)
+    n = starts.shape[0]
+
     def step(carry, k):
         x, c, reached, hit = carry
-        x_new, c_new = _safe_step(geom, params, x, c, dt)
-        x_new = jnp.where(reached[:, None], x, x_new)
-        c_new = jnp.where(reached, c, c_new)
+        if compact:
+            moving = ~reached & (c >= 0)
+            x_new, c_new = _on_subset(
+                moving,
+                lambda xb, cb: _safe_step(geom, params, xb, cb, dt, method=method),
+                (x, c), (x, c), size=_active_pass(n))
+            # a trajectory outside every cell has no field: NaN, as a full step gives
+            x_new = jnp.where((~reached & (c < 0))[:, None], jnp.nan, x_new)
+        else:
+            x_new, c_new = _safe_step(geom, params, x, c, dt, method=method, compact=False)
+            x_new = jnp.where(reached[:, None], x, x_new)
+            c_new = jnp.where(reached, c, c_new)
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
         return (x_new, c_new, reached | now, hit), None
@@ -141,8 +255,28 @@ def _rollout(field, starts, dt, goal_tol, steps, save_every, stop_when_done):
         carry, _ = jax.lax.scan(step, carry, k0 + jnp.arange(save_every, dtype=jnp.int32))
         return carry, (carry[0], carry[1])
 
+    def done(carry):
+        return jnp.all(carry[2] | (carry[1] < 0))
+
     carry0 = (starts, c0, reached0, hit0)
     n_saved = steps // save_every
+    if summary_only:
+        # no stored path: the carry alone, so memory is O(N) whatever `steps` is
+        if not stop_when_done:
+            carry, _ = jax.lax.scan(step, carry0, jnp.arange(steps, dtype=jnp.int32))
+        else:
+            def more(state):
+                k, carry = state
+                return (k < n_saved) & ~done(carry)
+
+            def body(state):
+                k, carry = state
+                return k + 1, chunk(carry, k * save_every)[0]
+
+            _, carry = jax.lax.while_loop(more, body, (jnp.int32(0), carry0))
+        positions = jnp.stack([starts, carry[0]], axis=1)
+        cells = jnp.stack([c0, carry[1]], axis=1)
+        return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, starts.dtype))
     if not stop_when_done:
         carry, (xs, cs) = jax.lax.scan(
             chunk, carry0, jnp.arange(n_saved, dtype=jnp.int32) * save_every
@@ -155,7 +289,7 @@ def _rollout(field, starts, dt, goal_tol, steps, save_every, stop_when_done):
 
         def more(state):
             k, carry, _, _ = state
-            return (k < n_saved) & ~jnp.all(carry[2] | (carry[1] < 0))
+            return (k < n_saved) & ~done(carry)
 
         def body(state):
             k, carry, xs, cs = state
@@ -171,6 +305,27 @@ def _rollout(field, starts, dt, goal_tol, steps, save_every, stop_when_done):
     return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, starts.dtype))
 
 
+_STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only")
+_rollout = jax.jit(_rollout_body, static_argnames=_STATIC)
+
+
+def _rollout_specs(spec):
+    """shard_map output specs of a Rollout: everything split but the scalar dt."""
+    return Rollout(spec, spec, spec, spec, P())
+
+
+def _concat(parts, n):
+    """Rollouts of consecutive chunks as one Rollout of the first n trajectories."""
+    cat = lambda *a: jnp.concatenate(a, axis=0)[:n]  # noqa: E731
+    return Rollout(
+        cat(*[r.positions for r in parts]),
+        cat(*[r.cells for r in parts]),
+        cat(*[r.reached for r in parts]),
+        cat(*[r.steps_to_goal for r in parts]),
+        parts[0].dt,
+    )
+
+
 def rollout(
     field: Field,
     starts,
@@ -180,8 +335,13 @@ def rollout(
     goal_tol: float | None = None,
     save_every: int = 1,
     stop_when_done: bool = True,
+    integrator: str = "rk4",
+    summary_only: bool = False,
+    chunk_size: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    mesh=None,
 ) -> Rollout:
-    """Integrate dx/dt = V(x) from each of `starts (N, d)` for `steps` RK4 steps of `dt`.
+    """Integrate dx/dt = V(x) from each of `starts (N, d)` for `steps` steps of `dt`.
 
     A trajectory counts as reached once it is within `goal_tol` (default: a quarter
     of the field's goal radius) of the goal, and is frozen there. `save_every`
@@ -190,8 +350,26 @@ def rollout(
     the goal (or left the free space) and the remaining rows repeat the final
     state; pass False for a fixed-length `lax.scan` (reverse-mode differentiable).
     Jitted; a new `steps`/`save_every` compiles anew.
+
+    Options for large batches:
+
+    * `integrator`: "rk4" (default, 4th order), "heun" (2nd order, 2 field
+      evaluations a step) or "euler" (1st order, 1 evaluation). All are fixed-step
+      with the same cell tracking and substeps for steps that jump a thin cell.
+    * `summary_only`: keep no path: `positions`/`cells` are `(N, 2, d)`/`(N, 2)`
+      (start and final state), with `reached` and `steps_to_goal` as usual. Memory
+      is then O(N) whatever `steps` is; with `stop_when_done`, the final state is
+      the state after the last integrated chunk of `save_every` steps.
+    * `chunk_size`: integrate the trajectories `chunk_size` at a time (the last
+      chunk padded, so one compilation serves all), which bounds the working
+      memory; results are identical to one batch. Each chunk stops on its own once
+      its trajectories are done.
+    * `progress`: called as `progress(done, total)` after each chunk (host side).
+    * `mesh`: split the starts over the devices of a `jax.sharding.Mesh` (field
+      replicated); starts already split over several devices use their own mesh.
+      Results are identical to the single-device run (see `docs/scale.md`).
     """
-    from ._field import _points
+    from ._field import _mesh_for, _points
 
     if steps < 0 or save_every < 1 or steps % save_every:
         raise ValueError(
@@ -199,11 +377,45 @@ def rollout(
         )
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt}")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     x, lead = _points(field, starts)
     if len(lead) != 1:
         raise ValueError(f"starts must have shape (N, {field.dim}), got {tuple(jnp.shape(starts))}")
     if goal_tol is None:
         goal_tol = 0.25 * field.geometry.goal_radius
     dtype = field.dtype
-    return _rollout(field, x, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype), steps, save_every,
-                    stop_when_done)
+    dt_a, tol_a = jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype)
+    static = dict(steps=steps, save_every=save_every, stop_when_done=bool(stop_when_done),
+                  integrator=integrator, summary_only=bool(summary_only))
+    m = _mesh_for(mesh, x)
+
+    def run(batch):
+        if m is None:
+            return _rollout(field, batch, dt_a, tol_a, **static)
+        from ._shard import sharded_call
+
+        return sharded_call(_rollout_body, m, field, (batch,), (dt_a, tol_a),
+                            out_specs=_rollout_specs, static=tuple(static.items()))
+
+    n = x.shape[0]
+    if chunk_size is None or chunk_size >= n:
+        out = run(x)
+        if progress is not None:
+            jax.block_until_ready(out.reached)
+            progress(n, n)
+        return out
+    parts = []
+    for lo in range(0, n, chunk_size):
+        batch = x[lo:lo + chunk_size]
+        if batch.shape[0] < chunk_size:  # pad the last chunk: one compilation for all
+            pad = chunk_size - batch.shape[0]
+            batch = jnp.concatenate([batch, jnp.full((pad, x.shape[1]), jnp.nan, x.dtype)])
+        r = run(batch)
+        parts.append(r)
+        if progress is not None:
+            jax.block_until_ready(r.reached)
+            progress(min(n, lo + chunk_size), n)
+    return _concat(parts, n)
