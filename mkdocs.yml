@@ -12,6 +12,10 @@ nav:
   - Getting started: index.md
   - Maps (environments): environment.md
   - How the field is built: field.md
+  - Higher dimensions: higher-dimensions.md
+  - Guarantees: guarantees.md
+  - Scale and multi-device: scale.md
+  - Nonholonomic geometry: nonholonomic.md
   - Command line: cli.md
   - API reference: api.md
 

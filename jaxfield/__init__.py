@@ -30,6 +30,11 @@ from ._env import (
     load_environment as load_environment,
 )
 from ._complex import CellComplex as CellComplex
+from ._decompose._nd import (
+    decompose_arrangement as decompose_arrangement,
+    decompose_boxes as decompose_boxes,
+    decompose_sampled as decompose_sampled,
+)
 from ._plan import Plan as Plan, make_plan as make_plan
 from ._types import Field as Field, FieldGeometry as FieldGeometry, FieldParams as FieldParams
 from ._field import (
@@ -39,7 +44,23 @@ from ._field import (
     locate as locate,
 )
 from ._rollout import Rollout as Rollout, rollout as rollout
+from ._shard import make_mesh as make_mesh, replicate as replicate, shard_points as shard_points
 from ._io import load_field as load_field, save_field as save_field
 from ._pack import pack as pack
+from ._certify import (
+    Certificate as Certificate,
+    CertificationError as CertificationError,
+    FieldCheck as FieldCheck,
+    Violation as Violation,
+    certify as certify,
+    check_field as check_field,
+)
+from ._fields import CELL_FIELDS as CELL_FIELDS, FACE_FIELDS as FACE_FIELDS
+from ._dynamic import (
+    add_obstacle as add_obstacle,
+    faces_crossing as faces_crossing,
+    remove_obstacle as remove_obstacle,
+    with_faces as with_faces,
+)
 
 __version__ = "0.1.0"

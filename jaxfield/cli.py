@@ -4,7 +4,9 @@
 jaxfield demo [--out DIR] [--trajectories N] [--steps S] [--dt DT] [--seed K] [--quick]
 jaxfield build MAP.geojson [--goal X Y] [--radius R] [--method M] [--plan P] --out field.npz
 jaxfield eval field.npz points.npy --out v.npy
-jaxfield rollout field.npz [--starts N | --starts-file F] [--dt DT] [--steps S] --out traj.npz
+jaxfield rollout field.npz [--starts N | --starts-file F] [--dt DT] [--steps S]
+                 [--save-every K] [--summary-only] [--chunk-size M] [--integrator I]
+                 [--progress] --out traj.npz
 jaxfield plot field.npz --out fig.png [--trajectories N | --rollout-file traj.npz]
 ```
 
@@ -381,6 +383,27 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+class _ProgressBar:
+    """A one-line text progress bar on stderr: `progress(done, total)` per chunk."""
+
+    def __init__(self, total: int, width: int = 30):
+        self.total, self.width, self.t0 = total, width, time.perf_counter()
+        self(0, total)
+
+    def __call__(self, done: int, total: int) -> None:
+        frac = done / max(1, total)
+        fill = int(round(self.width * frac))
+        dt = time.perf_counter() - self.t0
+        eta = f", ~{dt / frac - dt:.0f} s left" if 0 < frac < 1 else ""
+        sys.stderr.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{total} "
+                         f"trajectories, {dt:.1f} s{eta}   ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
 def _cmd_rollout(args) -> int:
     import jax
     import jaxfield as jf
@@ -395,9 +418,19 @@ def _cmd_rollout(args) -> int:
             raise ValueError(f"--starts must be >= 1, got {n}")
         starts = _random_starts(field, n, np.random.default_rng(args.seed))
     steps = args.steps if args.steps is not None else _auto_steps(field, args.dt)
+    k = args.save_every
+    steps = -(-steps // k) * k
+    chunk = args.chunk_size
+    if chunk is None and args.progress:
+        chunk = max(1024, -(-len(starts) // 20))
+    bar = _ProgressBar(len(starts)) if args.progress else None
     with _stage(f"rolling out {len(starts)} trajectories ({steps} steps of dt={args.dt:g})"):
-        r = jf.rollout(field, starts, dt=args.dt, steps=steps)
+        r = jf.rollout(field, starts, dt=args.dt, steps=steps, save_every=k,
+                       summary_only=args.summary_only, chunk_size=chunk,
+                       integrator=args.integrator, progress=bar)
         jax.block_until_ready(r.positions)
+    if bar is not None:
+        bar.close()
     reached = np.asarray(r.reached)
     np.savez_compressed(
         out,
@@ -441,6 +474,31 @@ def _cmd_plot(args) -> int:
     with _stage(f"drawing {out}"):
         fig = figure(field, r, title=args.title or Path(args.field).name)
         save_figure(fig, out, dpi=args.dpi)
+    return 0
+
+
+def _cmd_nonholonomic(args) -> int:
+    """`jaxfield nonholonomic growth`: the flag of a model at a configuration (JSON)."""
+    from jaxfield import nonholonomic as nh
+
+    models = {"trailers": lambda: nh.car_with_trailers(args.n), "unicycle": nh.unicycle,
+              "car": nh.car, "chained": lambda: nh.chained_form(args.n),
+              "brockett": nh.brockett, "r3": nh.r3_example}
+    sys_ = models[args.model]()
+    q = np.zeros(sys_.dim) if args.q is None else np.asarray(args.q, dtype=float)
+    if q.shape != (sys_.dim,):
+        raise ValueError(f"--q needs {sys_.dim} numbers for model {args.model}, got {q.size}")
+    t0 = time.perf_counter()
+    f = nh.flag(sys_, q, max_length=args.max_length)
+    out = {"model": args.model, "q": q.tolist(), "growth_vector": list(f.growth),
+           "degree_of_nonholonomy": len(f.growth) if f.full else None, "chow": f.full,
+           "beta": list(f.weights), "regular": nh.is_regular(sys_, q),
+           "smallest_kept": list(f.kept_min), "largest_dropped": list(f.dropped_max),
+           "adapted_basis": [nh.tree_str(t, sys_.names) for t in f.basis],
+           "seconds": time.perf_counter() - t0}
+    if args.model == "trailers":
+        out["jean_beta"] = list(nh.jean_beta(q))
+    print(json.dumps(out, indent=1))
     return 0
 
 
@@ -534,6 +592,17 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=_count(1), default=None,
                    help="RK4 steps (default: from the plan)")
     r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    r.add_argument("--save-every", type=_count(1), default=1, metavar="K",
+                   help="keep every K-th state (default 1; --steps is rounded up to a multiple)")
+    r.add_argument("--summary-only", action="store_true",
+                   help="keep only the start and final state of each trajectory (O(N) memory)")
+    r.add_argument("--chunk-size", type=_count(1), default=None, metavar="M",
+                   help="integrate M trajectories at a time (default: all; with --progress "
+                        "about 20 chunks of at least 1024)")
+    r.add_argument("--integrator", choices=("rk4", "heun", "euler"), default="rk4",
+                   help="fixed-step integrator (default rk4)")
+    r.add_argument("--progress", action="store_true",
+                   help="show a progress bar on stderr (one tick per chunk of trajectories)")
     r.add_argument("--out", required=True,
                    help="trajectories to write (.npz: positions, cells, reached, steps_to_goal)")
     r.set_defaults(func=_cmd_rollout)
@@ -551,6 +620,15 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--title", default=None, help="figure title (default: the file name)")
     q.add_argument("--dpi", type=_count(10), default=110, help="resolution (default 110)")
     q.set_defaults(func=_cmd_plot)
+
+    nh_ = sub.add_parser("nonholonomic", help="flag / degree of nonholonomy of a model (JSON)")
+    nh_.add_argument("what", choices=("growth",), help="what to compute")
+    nh_.add_argument("--model", choices=("trailers", "unicycle", "car", "chained", "brockett",
+                                         "r3"), default="trailers")
+    nh_.add_argument("--n", type=int, default=2, help="trailers / chained-form dimension")
+    nh_.add_argument("--q", type=float, nargs="+", default=None, help="configuration")
+    nh_.add_argument("--max-length", type=int, default=None, help="longest bracket")
+    nh_.set_defaults(func=_cmd_nonholonomic)
     return p
 
 

@@ -95,10 +95,14 @@ def _check_field_properties(env, method, seed):
             checked += 1
     assert checked > 0
     # smooth along straight segments crossing faces: one-sided differences agree
-    h = 1e-5
     for c, j, m in crossing_faces(field)[:10]:
         a, b = cx.face_vertices[c][j]
         x0 = a + rng.uniform(0.3, 0.7) * (b - a)
+        # the step must be small against the local scale of both cells (slivers of
+        # a vertical decomposition can be far thinner than the map)
+        local = [np.delete(cx.offsets[k] - cx.normals[k] @ x0, f).min()
+                 for k, f in ((c, j), (m, int(cx.neighbor_faces[c][j])))]
+        h = 1e-4 * min(min(local), np.linalg.norm(b - a))
         u = cx.normals[c][j] + 0.3 * rng.normal(size=2)
         u /= np.linalg.norm(u)
         xs = np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])
