@@ -16,6 +16,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from ._compact import on_subset
 from ._complex import CellComplex
 from ._kernel import slack_at
 from ._types import FieldGeometry
@@ -140,24 +141,13 @@ def locate_points(geom: FieldGeometry, points):
     k1 = geom.grid_overflow.shape[1]
     if k1 == 0:
         return found
-    n = points.shape[0]
-    chunk = int(min(n, max(64, n // 16)))
     miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
 
-    def more(state):
-        return jnp.any(state[1])
+    def overflow(p, r):
+        return (jax.vmap(best_of, in_axes=(None, 0, 0))(geom, p, geom.grid_overflow[r]),)
 
-    def body(state):
-        found, miss = state
-        (idx,) = jnp.nonzero(miss, size=chunk, fill_value=0)
-        real = jnp.arange(chunk) < jnp.sum(miss)
-        got = jax.vmap(best_of, in_axes=(None, 0, 0))(
-            geom, points[idx], geom.grid_overflow[rows[idx]]
-        )
-        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
-        return found.at[idx].set(got, mode="drop"), miss.at[idx].set(False, mode="drop")
-
-    found, _ = jax.lax.while_loop(more, body, (found, miss))
+    n = points.shape[0]
+    (found,) = on_subset(miss, overflow, (points, rows), (found,), size=max(64, n // 16))
     return found
 
 

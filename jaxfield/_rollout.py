@@ -6,7 +6,7 @@ found by one step of the adjacency walk from the trajectory's current cell (the
 cell and its neighbours); only the points lost to the walk (a step longer than
 a cell) are located with the bucket grid, and only the suspect trajectories are
 redone with substeps: both gather their rows into small fixed-size passes
-(`_on_subset`), so the common step never pays for them and a rare one pays in
+(`on_subset`), so the common step never pays for them and a rare one pays in
 proportion to the rows that need it, not to the batch.
 """
 
@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
 from ._kernel import slack_at, vector_at
+from ._compact import on_subset
 from ._locate import locate_points, walk_point
 from ._types import Field
 
@@ -53,46 +54,6 @@ class Rollout:
         return jnp.arange(t) * self.dt
 
 
-def _subset_size(n: int) -> int:
-    """Rows per pass of `_on_subset`: a small fraction of the batch (static)."""
-    return int(max(1, min(n, max(32, n // 32))))
-
-
-def _on_subset(mask, fn, inputs, outputs, compact=True, size=None):
-    """`outputs` with the rows where `mask` holds replaced by `fn(*inputs[rows])`.
-
-    With `compact`, the selected rows are gathered into passes of a fixed size
-    (`size`, default `_subset_size`) in a `while_loop` that runs no pass when no
-    row is selected, so an expensive branch (global location, substeps, the step
-    itself once most trajectories are done) costs in proportion to the rows that
-    need it, not to the batch. Row results do not depend on the other rows.
-    Without `compact` (the reverse-differentiable path), `fn` runs on the whole
-    batch behind a batch-level `lax.cond`."""
-    if not compact:
-        def full(outs):
-            got = fn(*inputs)
-            sel = lambda o: mask.reshape(mask.shape + (1,) * (o.ndim - 1))  # noqa: E731
-            return tuple(jnp.where(sel(o), g, o) for o, g in zip(outs, got))
-
-        return jax.lax.cond(jnp.any(mask), full, lambda o: o, tuple(outputs))
-    n = mask.shape[0]
-    size = _subset_size(n) if size is None else int(min(n, size))
-
-    def more(state):
-        return jnp.any(state[0])
-
-    def body(state):
-        todo, outs = state
-        (idx,) = jnp.nonzero(todo, size=size, fill_value=0)
-        real = jnp.arange(size) < jnp.sum(todo)
-        got = fn(*[a[idx] for a in inputs])
-        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
-        outs = tuple(o.at[idx].set(g, mode="drop") for o, g in zip(outs, got))
-        return todo.at[idx].set(False, mode="drop"), outs
-
-    return jax.lax.while_loop(more, body, (mask, tuple(outputs)))[1]
-
-
 def _walk(geom, points, cells):
     return jax.vmap(walk_point, in_axes=(None, 0, 0))(geom, points, cells)
 
@@ -109,12 +70,12 @@ def _track(geom, points, cells, compact=True):
         safe = jnp.where(cells >= 0, cells, 0)
         slack = jax.vmap(slack_at, in_axes=(None, 0, 0))(geom, points, safe)
         stay = (cells >= 0) & (slack < 0)
-        (walked,) = _on_subset(~stay & (cells >= 0), lambda p, c: (_walk(geom, p, c),),
+        (walked,) = on_subset(~stay & (cells >= 0), lambda p, c: (_walk(geom, p, c),),
                                (points, cells), (jnp.where(stay, cells, -1),))
     else:
         walked = _walk(geom, points, cells)
     lost = (walked < 0) & jnp.all(jnp.isfinite(points), axis=1)
-    (found,) = _on_subset(lost, lambda p: (locate_points(geom, p),), (points,), (walked,),
+    (found,) = on_subset(lost, lambda p: (locate_points(geom, p),), (points,), (walked,),
                           compact)
     return found, walked >= 0
 
@@ -187,7 +148,7 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64), method=_rk4, compact=True
     """One step of dt; trajectories whose step is suspect (left the free space,
     or jumped past the neighbours of the current cell - a step too long for a thin
     cell or a sharp corner) are redone with 8, then 64 substeps. Each retry runs
-    on the suspect rows only (`_on_subset`), so it costs nothing unless some
+    on the suspect rows only (`on_subset`), so it costs nothing unless some
     trajectory needs it. A substep that would leave the free space is not taken."""
     x1, c1, ok = method(geom, params, x, c, dt, compact)
 
@@ -199,7 +160,7 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64), method=_rk4, compact=True
         n = jnp.asarray(refine)[i]
         bad = ~ok & (c >= 0)
         redo = lambda xb, cb: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
-        return _on_subset(bad, redo, (x, c), (x1, c1, ok), compact)
+        return on_subset(bad, redo, (x, c), (x1, c1, ok), compact)
 
     if compact:
         x1, c1, _ = jax.lax.fori_loop(0, len(refine), level, (x1, c1, ok))
@@ -207,7 +168,7 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64), method=_rk4, compact=True
         for n in refine:
             bad = ~ok & (c >= 0)
             redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
-            x1, c1, ok = _on_subset(bad, redo, (x, c), (x1, c1, ok), False)
+            x1, c1, ok = on_subset(bad, redo, (x, c), (x1, c1, ok), False)
     return x1, c1
 
 
@@ -229,7 +190,7 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
 
     # the fixed-length scan stays reverse-differentiable (no while_loops inside);
-    # otherwise only the still-moving rows are stepped, in passes (`_on_subset`)
+    # otherwise only the still-moving rows are stepped, in passes (`on_subset`)
     compact = bool(stop_when_done)
     n = starts.shape[0]
 
@@ -237,7 +198,7 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         x, c, reached, hit = carry
         if compact:
             moving = ~reached & (c >= 0)
-            x_new, c_new = _on_subset(
+            x_new, c_new = on_subset(
                 moving,
                 lambda xb, cb: _safe_step(geom, params, xb, cb, dt, method=method),
                 (x, c), (x, c), size=_active_pass(n))

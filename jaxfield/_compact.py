@@ -1,0 +1,55 @@
+"""Run an expensive per-row branch only on the rows that need it, under jit.
+
+Shapes are static under `jax.jit`, so "the few rows that need it" are gathered
+into passes of a fixed size with `jnp.nonzero(..., size=...)` inside a
+`while_loop` that runs no pass when no row is selected. Used by point location
+(overflow candidates) and by rollouts (grid fallback, substeps, the step
+itself once most trajectories are done).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["on_subset", "subset_size"]
+
+
+def subset_size(n: int) -> int:
+    """Rows per pass of `on_subset`: a small fraction of the batch (static)."""
+    return int(max(1, min(n, max(32, n // 32))))
+
+
+def on_subset(mask, fn, inputs, outputs, compact=True, size=None):
+    """`outputs` with the rows where `mask` holds replaced by `fn(*inputs[rows])`.
+
+    With `compact`, the selected rows are gathered into passes of a fixed size
+    (`size`, default `subset_size`) in a `while_loop` that runs no pass when no
+    row is selected, so an expensive branch (global location, substeps, the step
+    itself once most trajectories are done) costs in proportion to the rows that
+    need it, not to the batch. Row results do not depend on the other rows.
+    Without `compact` (the reverse-differentiable path), `fn` runs on the whole
+    batch behind a batch-level `lax.cond`."""
+    if not compact:
+        def full(outs):
+            got = fn(*inputs)
+            sel = lambda o: mask.reshape(mask.shape + (1,) * (o.ndim - 1))  # noqa: E731
+            return tuple(jnp.where(sel(o), g, o) for o, g in zip(outs, got))
+
+        return jax.lax.cond(jnp.any(mask), full, lambda o: o, tuple(outputs))
+    n = mask.shape[0]
+    size = subset_size(n) if size is None else int(min(n, size))
+
+    def more(state):
+        return jnp.any(state[0])
+
+    def body(state):
+        todo, outs = state
+        (idx,) = jnp.nonzero(todo, size=size, fill_value=0)
+        real = jnp.arange(size) < jnp.sum(todo)
+        got = fn(*[a[idx] for a in inputs])
+        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
+        outs = tuple(o.at[idx].set(g, mode="drop") for o, g in zip(outs, got))
+        return todo.at[idx].set(False, mode="drop"), outs
+
+    return jax.lax.while_loop(more, body, (mask, tuple(outputs)))[1]
