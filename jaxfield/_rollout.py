@@ -144,10 +144,11 @@ def _substeps(geom, params, x, c, dt, n, method=_rk4, compact=True):
     return jax.lax.fori_loop(0, n, body_h, (x, c, jnp.ones(c.shape, bool)))
 
 
-def _safe_step(geom, params, x, c, dt, refine=(8, 64), method=_rk4, compact=True):
+def _safe_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact=True):
     """One step of dt; trajectories whose step is suspect (left the free space,
     or jumped past the neighbours of the current cell - a step too long for a thin
-    cell or a sharp corner) are redone with 8, then 64 substeps. Each retry runs
+    cell or a sharp corner) are redone with 8, 64, then 512 substeps (cells thinner
+    than dt/512 can still stall a trajectory: it is then not `reached`). Each retry runs
     on the suspect rows only (`on_subset`), so it costs nothing unless some
     trajectory needs it. A substep that would leave the free space is not taken."""
     x1, c1, ok = method(geom, params, x, c, dt, compact)
