@@ -138,7 +138,7 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     desired = np.zeros((S, d))
     for s, rows in enumerate(rows_of):
         r = rows[0]
-        c, j = int(cx.face_cell[r]), int(cx.face_local[r])
+        c = int(cx.face_cell[r])
         into = c
         if shared[s]:  # pushes into the cell that does NOT exit through it
             for r2 in rows:

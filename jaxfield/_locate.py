@@ -18,7 +18,6 @@ import jax.numpy as jnp
 
 from ._compact import on_subset
 from ._complex import CellComplex
-from ._kernel import slack_at
 from ._types import FieldGeometry
 
 __all__ = ["build_grid", "locate_point", "locate_points", "walk_point", "best_of"]

@@ -164,7 +164,7 @@ def test_unit_norm_away_from_goal(random_fields):
 
 def transition_faces(field):
     """(cell, face, neighbour) for every face the plan crosses."""
-    cx, plan = field.info.complex, field.info.plan
+    plan = field.info.plan
     return [(c, int(plan.exit_face[c]), int(plan.successor[c])) for c in np.flatnonzero(plan.exit_face >= 0)]
 
 
@@ -253,7 +253,7 @@ def test_smooth_along_segments_crossing_faces(random_fields):
 def test_grad_finite_everywhere_that_matters(random_fields):
     with jax.enable_x64(True):
         field = random_fields[2]
-        cx, plan = field.info.complex, field.info.plan
+        cx = field.info.complex
         g = np.asarray(field.goal)
         pts = [g, g + 1e-7, g + 0.5 * float(field.geometry.goal_radius)]
         for c in range(cx.n_cells):

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import shapely
 import jax
-import jax.numpy as jnp
 
 import jaxfield as jf
 from jaxfield._errors import DecompositionError, EmptyFreeSpaceError

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import jax
-import jax.numpy as jnp
 import pytest
 
 import jaxfield as jf
