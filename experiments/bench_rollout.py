@@ -35,6 +35,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import jaxfield as jf  # noqa: E402
+from bench_evaluate import timed  # noqa: E402
 from maps import random_clutter, sample_free  # noqa: E402
 
 
@@ -96,15 +97,8 @@ def child(args) -> dict:
     res = dict(devices=len(jax.devices()))
 
     def timeit(fn, repeats=3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        first = time.perf_counter() - t0
-        ts = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn())
-            ts.append(time.perf_counter() - t0)
-        return dict(first_s=first, median_s=float(np.median(ts)))
+        t = timed(fn, repeats)  # the one timing helper, shared with bench_evaluate
+        return dict(first_s=t["first_call_s"], median_s=t["median_s"])
 
     res["evaluate_with_location"] = timeit(lambda: jf.evaluate(field, pts, mesh=mesh))
     res["evaluate_with_location"]["points_per_s"] = args.eval_points / res[
