@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from ._complex import CellComplex
 from ._errors import JaxfieldError, UnreachableCellsWarning
-from ._pack import _face_slots, default_attractors
+from ._pack import face_slots, default_attractors
 from ._plan import make_plan
 from ._types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, Field
 
@@ -75,7 +75,7 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     fc, fl = cx.face_cell, cx.face_local
     neighbor = np.full((cx.n_cells, F), -1, dtype=np.int64)
     slot = np.zeros((cx.n_cells, F), dtype=np.int64)
-    face_slot, vectors, _ = _face_slots(cx, plan)
+    face_slot, vectors, _ = face_slots(cx, plan)
     neighbor[fc, fl] = cx.face_neighbor
     slot[fc, fl] = face_slot
     kind = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)

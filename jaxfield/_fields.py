@@ -1,6 +1,6 @@
 """The families of face and cell vector fields of section IV-D (host side, numpy).
 
-Face fields (one constant vector per face slot, see `_pack._face_slots`):
+Face fields (one constant vector per face slot, see `_pack.face_slots`):
 
 * `"normal"`: perpendicular to the face - inward, outward on the exit face
   (the paper's default; admissible by construction);
@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._complex import CellComplex
-from ._pack import _face_slots, default_attractors
+from ._pack import face_slots, default_attractors
 from ._plan import Plan
 
 __all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "attractors", "DEFAULT_OPTIONS"]
@@ -120,7 +120,7 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     """Face vectors `(S, d)` of a named family (host side; rows as `face_slot`)."""
     if family not in FACE_FIELDS:
         raise ValueError(f"face_field must be one of {FACE_FIELDS} or an (S, d) array, got {family!r}")
-    slot, v0, shared = _face_slots(cx, plan)
+    slot, v0, shared = face_slots(cx, plan)
     if family == "normal":
         return v0
     S, d = v0.shape
@@ -197,6 +197,15 @@ def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, ex
     return att
 
 
+def _user_array(value, like, name: str, meaning: str) -> np.ndarray:
+    """A user-supplied parameter array, float64, checked against the packed shape."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != tuple(like.shape):
+        raise ValueError(f"{name} array must have shape {tuple(like.shape)} ({meaning}), "
+                         f"got {arr.shape}")
+    return arr
+
+
 def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None,
                    strict: bool = False):
     """Replace a packed field's parameters by the named families (or user arrays),
@@ -218,10 +227,7 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
             fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
             params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
     else:
-        fv = np.asarray(face_field, dtype=np.float64)
-        if fv.shape != tuple(params.face_vectors.shape):
-            raise ValueError(f"face_field array must have shape {tuple(params.face_vectors.shape)} "
-                             f"(one row per face slot), got {fv.shape}")
+        fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
         params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
     if isinstance(cell_field, str):
         if cell_field != "exit-centroid":
@@ -229,10 +235,7 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
                              constant_distance=opts["constant_distance"])
             params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
     else:
-        att = np.asarray(cell_field, dtype=np.float64)
-        if att.shape != tuple(params.attractor.shape):
-            raise ValueError(f"cell_field array must have shape {tuple(params.attractor.shape)} "
-                             f"(one attractor per cell), got {att.shape}")
+        att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
         params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
     options = dict(field.info.options)
     options.update(

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from ._types import CELL_GOAL, FieldGeometry, FieldParams
 
-__all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at", "cell_slack"]
+__all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at"]
 
 
 def bump(s):
@@ -83,8 +83,6 @@ def slack_at(geom: FieldGeometry, x, c):
     viol = n @ x - geom.offsets[c]
     return jnp.max(jnp.where(geom.face_mask[c], viol, -jnp.inf))
 
-
-cell_slack = slack_at
 
 
 def goal_decay(dist, radius):

@@ -21,7 +21,7 @@ from ._types import (
     float_dtype,
 )
 
-__all__ = ["pack", "round_faces", "default_face_vectors"]
+__all__ = ["pack", "round_faces", "face_slots", "default_attractors"]
 
 
 def round_faces(f: int) -> int:
@@ -30,7 +30,7 @@ def round_faces(f: int) -> int:
     return max(4, -(-int(f) // 4) * 4)
 
 
-def _face_slots(cx: CellComplex, plan: Plan):
+def face_slots(cx: CellComplex, plan: Plan):
     """Assign one parameter row per face vector field (vectorised over face rows).
 
     A face the plan crosses (the exit face of one of its two cells) gets ONE row
@@ -54,11 +54,6 @@ def _face_slots(cx: CellComplex, plan: Plan):
     sign = np.where(exits_here[reps], 1.0, -1.0)  # out of the exiting cell, else inward
     vectors = sign[:, None] * cx.face_normal[reps]
     return slot, vectors, crossing[reps]
-
-
-def default_face_vectors(cx: CellComplex, plan: Plan) -> np.ndarray:
-    """The paper's out-of-the-box face fields: perpendicular, inward except on exit faces."""
-    return _face_slots(cx, plan)[1]
 
 
 def default_attractors(cx: CellComplex, plan: Plan) -> np.ndarray:
@@ -98,7 +93,7 @@ def pack(
     weight = np.zeros((n_cells, F))
     neighbor = np.full((n_cells, F), -1, dtype=np.int64)
     slot = np.zeros((n_cells, F), dtype=np.int64)
-    face_slot, vectors, _ = _face_slots(cx, plan)
+    face_slot, vectors, _ = face_slots(cx, plan)
     normals[fc, fl] = cx.face_normal
     offsets[fc, fl] = cx.face_offset
     mask[fc, fl] = True
