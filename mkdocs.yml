@@ -15,7 +15,10 @@ nav:
   - Higher dimensions: higher-dimensions.md
   - Guarantees: guarantees.md
   - Scale and multi-device: scale.md
+  - Tuning path quality: tuning.md
+  - Curved obstacles (CAD): cad.md
   - Nonholonomic geometry: nonholonomic.md
+  - Wheeled robots: wheeled-robots.md
   - Command line: cli.md
   - API reference: api.md
 

@@ -166,6 +166,15 @@ _evaluate_cells = jax.jit(_evaluate_cells_body)
 _evaluate = jax.jit(_evaluate_body)
 
 
+def _foreign(field) -> bool:
+    """True for a field type other than the packed polygonal `Field` (e.g. a CAD
+    field) that implements the public functions itself: it provides
+    `_jf_evaluate(points, cells=, mesh=)`, `_jf_locate(points, mesh=)` and
+    `_jf_rollout(starts, dt, steps, **options)`, and the public `evaluate`,
+    `locate` and `rollout` hand the call over."""
+    return not isinstance(field, Field) and hasattr(field, "_jf_evaluate")
+
+
 def _mesh_for(mesh, *arrays):
     """The mesh to split over: the one given, or that of an input already split
     over several devices (NamedSharding); None for the single-device path."""
@@ -191,6 +200,8 @@ def locate(field: Field, points, *, mesh=None) -> jax.Array:
     devices (a `NamedSharding`) use their own mesh. Results are identical to the
     single-device call (see `docs/scale.md`).
     """
+    if _foreign(field):
+        return field._jf_locate(points, mesh=mesh)
     p, lead = _points(field, points)
     m = _mesh_for(mesh, p)
     if m is None:
@@ -211,6 +222,8 @@ def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
 
     `mesh` splits the points over several devices as in `locate`.
     """
+    if _foreign(field):
+        return field._jf_evaluate(points, cells=cells, mesh=mesh)
     p, lead = _points(field, points)
     c = None
     if cells is not None:

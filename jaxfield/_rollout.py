@@ -331,8 +331,13 @@ def rollout(
       replicated); starts already split over several devices use their own mesh.
       Results are identical to the single-device run (see `docs/scale.md`).
     """
-    from ._field import _mesh_for, _points
+    from ._field import _foreign, _mesh_for, _points
 
+    if _foreign(field):
+        return field._jf_rollout(starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
+                                 stop_when_done=stop_when_done, integrator=integrator,
+                                 summary_only=summary_only, chunk_size=chunk_size,
+                                 progress=progress, mesh=mesh)
     if steps < 0 or save_every < 1 or steps % save_every:
         raise ValueError(
             f"steps ({steps}) must be >= 0 and a multiple of save_every ({save_every}) >= 1"
