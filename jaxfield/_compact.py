@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["on_subset", "subset_size"]
+__all__ = ["on_subset", "on_subset_once", "subset_size"]
 
 
 def subset_size(n: int) -> int:
@@ -53,3 +53,26 @@ def on_subset(mask, fn, inputs, outputs, compact=True, size=None):
         return todo.at[idx].set(False, mode="drop"), outs
 
     return jax.lax.while_loop(more, body, (mask, tuple(outputs)))[1]
+
+
+def on_subset_once(mask, fn, inputs, outputs, size: int):
+    """Like `on_subset`, but reverse-differentiable: ONE pass over the first `size`
+    selected rows (gather, `fn`, scatter) behind a batch-level `lax.cond`, so it
+    costs nothing when no row is selected and `size` rows when some are.
+    Returns `(outputs, done)`: selected rows beyond the first `size` keep their
+    `outputs` and have `done (N,)` False."""
+    n = mask.shape[0]
+    size = int(max(1, min(n, size)))
+
+    def run(outs):
+        (idx,) = jnp.nonzero(mask, size=size, fill_value=0)
+        real = jnp.arange(size) < jnp.sum(mask)
+        got = fn(*[a[idx] for a in inputs])
+        idx = jnp.where(real, idx, n)  # out of range: dropped by the scatters
+        done = jnp.zeros(n, bool).at[idx].set(True, mode="drop")
+        return tuple(o.at[idx].set(g, mode="drop") for o, g in zip(outs, got)), done
+
+    def skip(outs):
+        return outs, jnp.zeros(n, bool)
+
+    return jax.lax.cond(jnp.any(mask), run, skip, tuple(outputs))

@@ -41,7 +41,7 @@ from ._complex import CellComplex
 from ._pack import face_slots, default_attractors
 from ._plan import Plan
 
-__all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "attractors", "DEFAULT_OPTIONS"]
+__all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "slot_constraints", "attractors", "DEFAULT_OPTIONS"]
 
 FACE_FIELDS = ("normal", "toward-exit", "away-from-exit", "centroid")
 CELL_FIELDS = ("exit-centroid", "exit-point", "beyond-exit", "constant")
@@ -116,13 +116,12 @@ def admissible(desired, A, amask, v0, margin, iters: int = 50):
     return _unit(V)
 
 
-def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2):
-    """Face vectors `(S, d)` of a named family (host side; rows as `face_slot`)."""
-    if family not in FACE_FIELDS:
-        raise ValueError(f"face_field must be one of {FACE_FIELDS} or an (S, d) array, got {family!r}")
+def slot_constraints(cx: CellComplex, plan: Plan):
+    """The admissible cone of every face slot: `A (S, K, d)` unit constraint
+    normals (`a . unit(V) > 0` needed; Definition 3 in every cell using the slot,
+    and the goal-cell cone), `amask (S, K)`, the perpendicular vectors `v0 (S, d)`
+    (always admissible), the face rows of each slot and whether it is shared."""
     slot, v0, shared = face_slots(cx, plan)
-    if family == "normal":
-        return v0
     S, d = v0.shape
     rows_of = [[] for _ in range(S)]
     for r, s in enumerate(slot):
@@ -134,6 +133,17 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     for s, a in enumerate(cons):
         A[s, : len(a)] = a
         amask[s, : len(a)] = True
+    return A, amask, v0, rows_of, shared
+
+
+def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2):
+    """Face vectors `(S, d)` of a named family (host side; rows as `face_slot`)."""
+    if family not in FACE_FIELDS:
+        raise ValueError(f"face_field must be one of {FACE_FIELDS} or an (S, d) array, got {family!r}")
+    if family == "normal":
+        return face_slots(cx, plan)[1]
+    A, amask, v0, rows_of, shared = slot_constraints(cx, plan)
+    S, d = v0.shape
     kind = "centroid" if family == "centroid" else "exit"
     desired = np.zeros((S, d))
     for s, rows in enumerate(rows_of):

@@ -100,7 +100,10 @@ def vector_at(geom: FieldGeometry, params: FieldParams, x, c):
     valid = (c >= 0) & (c < geom.n_cells)
     c = jnp.where(valid, c, 0)
     kind = geom.cell_kind[c]
-    valid = valid & (kind >= 0)
+    valid = valid & (kind >= 0) & jnp.all(jnp.isfinite(x))
+    # an invalid row is computed at the goal (finite), then set to NaN: reverse mode
+    # then multiplies its zero cotangent by finite partials, never 0 * NaN
+    x = jnp.where(valid, x, geom.goal)
     mask = geom.face_mask[c]
     rho = geom.face_weight[c] * (geom.offsets[c] - geom.normals[c] @ x)
     i, s = bump_parameter(rho, mask)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
 from ._kernel import slack_at, vector_at
-from ._compact import on_subset
+from ._compact import on_subset, on_subset_once
 from ._locate import locate_points, walk_point
 from ._types import Field
 
@@ -66,6 +66,9 @@ def _track(geom, points, cells, compact=True):
     current cell keeps it without looking at the neighbours (the walk would pick
     it too: a face neighbour lies beyond the shared face, so its slack is >= 0),
     and only the other points walk."""
+    # cells are integers: no gradient flows through tracking, so its while_loops
+    # (row compaction) are safe inside a reverse-differentiated rollout
+    points = jax.lax.stop_gradient(points)
     if compact:
         safe = jnp.where(cells >= 0, cells, 0)
         slack = jax.vmap(slack_at, in_axes=(None, 0, 0))(geom, points, safe)
@@ -102,7 +105,7 @@ def _rk4(geom, params, x, c, dt, compact=True):
         k = _velocity(geom, params, y, cy)
         return k, acc + w[s] * k, ok & oks
 
-    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)))
+    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)), unroll=UNROLL_RK4)
     x_new = x + (dt / 6) * acc
     c_new, ok5 = _track(geom, x_new, c, compact)
     ok = ok & ok5 & jnp.all(jnp.isfinite(x_new), axis=1)
@@ -127,6 +130,7 @@ def _euler(geom, params, x, c, dt, compact=True):
     return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
 
 
+UNROLL_RK4 = False  # unrolled: ~2x faster reverse mode, ~3x longer compile
 INTEGRATORS = {"rk4": _rk4, "heun": _heun, "euler": _euler}
 
 
@@ -151,7 +155,9 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact
     than dt/512 can still stall a trajectory: it is then not `reached`). Each retry runs
     on the suspect rows only (`on_subset`), so it costs nothing unless some
     trajectory needs it. A substep that would leave the free space is not taken."""
-    x1, c1, ok = method(geom, params, x, c, dt, compact)
+    # tracking is compacted in both modes (it carries no gradient, see `_track`);
+    # `compact` decides whether the substep retries (which do) are
+    x1, c1, ok = method(geom, params, x, c, dt, True)
 
     # the refinement levels in a fori_loop with a traced substep count: the
     # substep code is compiled once for all levels. The redone rows are few:
@@ -165,11 +171,20 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact
 
     if compact:
         x1, c1, _ = jax.lax.fori_loop(0, len(refine), level, (x1, c1, ok))
-    else:  # static substep counts: fori_loops with static bounds are scans (differentiable)
-        for n in refine:
+    else:
+        # reverse-differentiable: each level is one fixed-size pass over the first
+        # suspect rows (static substep counts: fori_loops with static bounds are
+        # scans). A suspect row that no pass took, and that left the free space,
+        # stays where it is for this step
+        rows = x.shape[0]
+        for n, share in zip(refine, (8, 32, 128)):
             bad = ~ok & (c >= 0)
             redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
-            x1, c1, ok = on_subset(bad, redo, (x, c), (x1, c1, ok), False)
+            (x1, c1, ok), _ = on_subset_once(bad, redo, (x, c), (x1, c1, ok),
+                                             max(4, -(-rows // share)))
+        lost = (c1 < 0) & (c >= 0)
+        x1 = jnp.where(lost[:, None], x, x1)
+        c1 = jnp.where(lost, c, c1)
     return x1, c1
 
 
@@ -212,6 +227,11 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
         return (x_new, c_new, reached | now, hit), None
+
+    if not compact:
+        # reverse mode keeps only each step's carry and recomputes the step's
+        # internals on the way back: memory O(steps * N * d), not O(steps * stages)
+        step = jax.checkpoint(step)
 
     def chunk(carry, k0):
         carry, _ = jax.lax.scan(step, carry, k0 + jnp.arange(save_every, dtype=jnp.int32))

@@ -1,4 +1,4 @@
-"""The `jaxfield` command: demo, build, eval, rollout, plot.
+"""The `jaxfield` command: demo, build, eval, rollout, plot, tune.
 
 ```
 jaxfield demo [--out DIR] [--trajectories N] [--steps S] [--dt DT] [--seed K] [--quick]
@@ -8,6 +8,8 @@ jaxfield rollout field.npz [--starts N | --starts-file F] [--dt DT] [--steps S]
                  [--save-every K] [--summary-only] [--chunk-size M] [--integrator I]
                  [--progress] --out traj.npz
 jaxfield plot field.npz --out fig.png [--trajectories N | --rollout-file traj.npz]
+jaxfield tune MAP.geojson|field.npz [--loss L] [--steps S] [--train N] [--test M]
+              [--lr LR] [--horizon H] [--method M] --out tuned.npz
 ```
 
 Bad input (a `JaxfieldError`, a missing or unreadable file, a bad value) prints one
@@ -477,6 +479,69 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    import jax
+    import jaxfield as jf
+    from jaxfield.plot import compare_figure, save_figure
+
+    out = _parent_ok(args.out)
+    if Path(args.map).suffix.lower() == ".npz":
+        field = jf.load_field(args.map)
+    else:
+        with _stage(f"loading {args.map}"):
+            env = jf.load_environment(args.map)
+        if env.goal is None:
+            raise jf.GoalError(f"{args.map} has no goal feature")
+        with _stage(f"building the field (method {args.method})"):
+            field = jf.build_field(env, method=args.method)
+    if field.dim != 2:
+        raise ValueError(f"jaxfield tune draws 2-D maps; this field is {field.dim}-D "
+                         "(use jaxfield.tune from Python)")
+    rng = np.random.default_rng(args.seed)
+    train = _random_starts(field, args.train, rng)
+    test = _random_starts(field, args.test, rng)
+    loss = args.loss if "=" not in args.loss else {
+        k: float(w) for k, w in (part.split("=") for part in args.loss.split(","))}
+    print(f"tuning for {args.loss}: {args.steps} Adam steps (lr {args.lr:g}) on {len(train)} "
+          f"starts; the first step compiles")
+    t0 = time.perf_counter()
+    tuned, hist = jf.tune(field, train, loss=loss, steps=args.steps,
+                          learning_rate=args.lr, horizon=args.horizon,
+                          progress=True, key=jax.random.PRNGKey(args.seed))
+    seconds = time.perf_counter() - t0
+    with _stage("certifying the tuned field"):
+        cert = jf.certify(tuned)
+    with _stage(f"rolling out {len(test)} held-out starts on both fields"):
+        steps = _auto_steps(field, args.dt)
+        rb = jf.rollout(field, test, dt=args.dt, steps=steps)
+        ra = jf.rollout(tuned, test, dt=args.dt, steps=steps)
+        mb, ma = jf.losses.metrics(rb, field), jf.losses.metrics(ra, tuned)
+    rows = {}
+    for k in ("bending", "curvature", "path_length", "time_to_goal", "control_effort"):
+        b, a = float(np.mean(mb[k])), float(np.mean(ma[k]))
+        rows[k] = dict(default=b, tuned=a, change=(a - b) / b if b else 0.0)
+        print(f"{k:15s} {b:10.4g} -> {a:10.4g}  ({100 * rows[k]['change']:+.1f}%)")
+    success = dict(default=float(np.mean(mb["reached"])), tuned=float(np.mean(ma["reached"])))
+    print(f"reached         {100 * success['default']:.1f}% -> {100 * success['tuned']:.1f}%")
+    print(f"certified       {cert.ok} (min margin {cert.min_margin:.3g})")
+    with _stage(f"writing {out}"):
+        jf.save_field(tuned, out)
+    fig_path = out.with_suffix(".png")
+    with _stage(f"drawing {fig_path}"):
+        cap = (f"bending {rows['bending']['default']:.2f} rad", f"bending {rows['bending']['tuned']:.2f} rad")
+        fig = compare_figure(field, tuned, (rb, ra), stats=cap,
+                             title=f"{Path(args.map).name}: tuned for {args.loss}")
+        save_figure(fig, fig_path, dpi=args.dpi)
+    summary = dict(map=str(args.map), loss=args.loss, steps=args.steps, lr=args.lr,
+                   train=len(train), test=len(test), horizon=hist.horizon, dt_train=hist.dt,
+                   tune_seconds=seconds, loss_history=[float(v) for v in hist.loss],
+                   best_step=hist.best_step, metrics=rows, reached=success,
+                   certified=bool(cert.ok), min_margin=float(cert.min_margin))
+    out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    print(f"wrote        {out}, {fig_path}, {out.with_suffix('.json')}")
+    return 0 if cert.ok else 1
+
+
 def _cmd_nonholonomic(args) -> int:
     """`jaxfield nonholonomic growth`: the flag of a model at a configuration (JSON)."""
     from jaxfield import nonholonomic as nh
@@ -621,6 +686,31 @@ def _parser() -> argparse.ArgumentParser:
     q.add_argument("--dpi", type=_count(10), default=110, help="resolution (default 110)")
     q.set_defaults(func=_cmd_plot)
 
+    t = sub.add_parser(
+        "tune", help="tune a field for path quality (certified), with before/after figures",
+        description="Build the field of MAP (or load a saved field), tune its attractors and "
+        "face vectors with Adam for LOSS on random training starts, keeping every iterate "
+        "admissible; report default vs tuned on held-out starts; write the tuned field "
+        "(OUT), OUT.png (before/after) and OUT.json. Exits with status 1 if the tuned "
+        "field does not certify.")
+    t.add_argument("map", metavar="MAP", help="map (.geojson, .json, .wkt) or field (.npz)")
+    t.add_argument("--loss", default="bending",
+                   help="bending (default), length, curvature, time_to_goal, clearance, "
+                        "control_effort, or weights like bending=1,length=0.1")
+    t.add_argument("--steps", type=_count(0), default=200, help="Adam steps (default 200)")
+    t.add_argument("--lr", type=_positive_float, default=0.05, help="Adam step size (default 0.05)")
+    t.add_argument("--train", type=_count(1), default=256, help="training starts (default 256)")
+    t.add_argument("--test", type=_count(1), default=200, help="held-out starts (default 200)")
+    t.add_argument("--horizon", type=_count(2), default=400,
+                   help="integration steps of the training rollouts (default 400)")
+    t.add_argument("--method", choices=("convex", "triangles", "trapezoids"), default="convex")
+    t.add_argument("--dt", type=_positive_float, default=0.02,
+                   help="step size of the held-out rollouts (default 0.02)")
+    t.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    t.add_argument("--dpi", type=_count(10), default=110, help="figure resolution (default 110)")
+    t.add_argument("--out", required=True, help="tuned field to write (.npz)")
+    t.set_defaults(func=_cmd_tune)
+
     nh_ = sub.add_parser("nonholonomic", help="flag / degree of nonholonomy of a model (JSON)")
     nh_.add_argument("what", choices=("growth",), help="what to compute")
     nh_.add_argument("--model", choices=("trailers", "unicycle", "car", "chained", "brockett",
@@ -641,7 +731,7 @@ def main(argv=None) -> int:
         return e.code if isinstance(e.code, int) else 2
     if args.command is None:
         print(
-            f"{_PROG}: error: no command given (one of demo, build, eval, rollout, plot; "
+            f"{_PROG}: error: no command given (one of demo, build, eval, rollout, plot, tune; "
             f"see `{_PROG} --help`)",
             file=sys.stderr,
         )

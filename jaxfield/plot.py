@@ -39,6 +39,7 @@ __all__ = [
     "plot_boxes_3d",
     "plot_trajectories_3d",
     "figure_nd",
+    "compare_figure",
 ]
 
 # one palette for every panel
@@ -372,6 +373,58 @@ def figure(
         ax.tick_params(labelsize=7)
     if title:
         fig.suptitle(title, fontsize=12)
+    return fig
+
+
+def compare_figure(before, after, rollouts=None, *, labels=("default field", "tuned field"),
+                   title: str | None = None, density: float = 1.4, resolution: int = 160,
+                   panel_width: float = 5.2, stats=None):
+    """Before/after figure of tuning, every panel on the same axes limits.
+
+    Top: the streamlines of `before` and `after` over faint cell edges. Bottom
+    (when `rollouts = (r_before, r_after)` from the same starts is given): both
+    sets of trajectories on one panel (before in orange, after in blue) and the
+    after ones alone. `stats`: optional `(text_before, text_after)` panel captions.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    bounds = _bounds(after)
+    span = bounds[1] - bounds[0]
+    aspect = float(span[1] / span[0]) if span[0] > 0 else 1.0
+    rows = 1 if rollouts is None else 2
+    fig = Figure(figsize=(2 * panel_width, rows * panel_width * aspect + (1.0 if title else 0.6)))
+    FigureCanvasAgg(fig)
+    fig.set_layout_engine("constrained")
+    axes = np.atleast_2d(fig.subplots(rows, 2))
+    for k, (f, label) in enumerate(zip((before, after), labels)):
+        ax = axes[0, k]
+        plot_cells(ax, f, fill=False, edge_color="#c5cfdc", exit_color="#c5cfdc", linewidth=0.4)
+        plot_field(ax, f, density=density, resolution=resolution,
+                   color=STREAM if k else "#b5561b")
+        plot_obstacles(ax, f, bounds=bounds)
+        plot_goal(ax, _parts(f)[3])
+        cap = label if stats is None else f"{label}: {stats[k]}"
+        ax.set_title(cap, fontsize=9)
+    if rollouts is not None:
+        rb, ra = rollouts
+        ax = axes[1, 0]
+        plot_obstacles(ax, after, bounds=bounds)
+        plot_trajectories(ax, rb, color="#e07b24", linewidth=0.6, alpha=0.6, starts=False)
+        plot_trajectories(ax, ra, color=REACHED, linewidth=0.6, alpha=0.8)
+        plot_goal(ax, _parts(after)[3])
+        ax.set_title(f"the same starts: {labels[0]} (orange), {labels[1]} (blue)", fontsize=9)
+        ax = axes[1, 1]
+        plot_cells(ax, after, fill=False, edge_color="#c5cfdc", exit_color="#e8b48a", linewidth=0.4)
+        plot_obstacles(ax, after, bounds=bounds)
+        plot_trajectories(ax, ra, linewidth=0.6)
+        plot_goal(ax, _parts(after)[3])
+        ax.set_title(f"{labels[1]}: trajectories", fontsize=9)
+    for ax in axes.ravel():
+        _limits(ax, bounds)
+        ax.tick_params(labelsize=7)
+    if title:
+        fig.suptitle(title, fontsize=11)
     return fig
 
 
