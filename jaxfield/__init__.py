@@ -47,6 +47,7 @@ from ._rollout import Rollout as Rollout, rollout as rollout
 from ._shard import make_mesh as make_mesh, replicate as replicate, shard_points as shard_points
 from ._io import load_field as load_field, save_field as save_field
 from ._pack import pack as pack
+from . import cad as cad
 from ._certify import (
     Certificate as Certificate,
     CertificationError as CertificationError,
@@ -62,5 +63,15 @@ from ._dynamic import (
     remove_obstacle as remove_obstacle,
     with_faces as with_faces,
 )
+from ._tune import (
+    Parameterization as Parameterization,
+    TuneHistory as TuneHistory,
+    TuneStep as TuneStep,
+    Unconstrained as Unconstrained,
+    make_step as make_step,
+    parameterize as parameterize,
+    tune as tune,
+)
+from . import losses as losses
 
 __version__ = "0.1.0"
