@@ -12,6 +12,11 @@ and per face:
   `V_f . n_f > 0` on the exit face (`"def3-exit"`), `V_f . n_f < 0` (inward) on
   any other face (`"def3-inward"`) and `V_f . n_fe > 0` for the bisecting
   hyperplane of f and the exit face e, `n_fe ~ n_e - n_f` (`"def3-bisector"`);
+* constant cell fields (cell kind 2), Definition 2: `u . n_e > 0`
+  (`"def2-exit"`), `u . n_f <= 0` for every other face so that every ray along
+  u leaves through the exit face (`"def2-side"`), and a transition graph among
+  the regions of influence that ends at the exit face (`"def2-transitions"`;
+  acyclic by construction, as `n . u` orders every transition);
 * cell vector fields `unit(p - x)` of intermediate cells, Proposition 2: the
   attractor p lies in the closure of C' \\ C - on or beyond the exit face's
   hyperplane (`"prop2-exit"`) and inside every other face's half-space
@@ -48,7 +53,7 @@ from dataclasses import dataclass, field as dc_field
 import numpy as np
 
 from ._errors import JaxfieldError
-from ._types import CELL_GOAL, CELL_INTERMEDIATE, Field
+from ._types import CELL_CONSTANT, CELL_GOAL, CELL_INTERMEDIATE, Field
 
 __all__ = ["Certificate", "Violation", "CertificationError", "FieldCheck", "certify", "check_field",
            "region_vertices"]
@@ -213,7 +218,8 @@ def _check_plan(g, col: _Collector):
         return None
     gc = int(goals[0])
     succ = np.full(C, -1)
-    for c in np.flatnonzero(kind == CELL_INTERMEDIATE):
+    intermediate = np.isin(kind, (CELL_INTERMEDIATE, CELL_CONSTANT))
+    for c in np.flatnonzero(intermediate):
         e = int(ex[c])
         if not (0 <= e < mask.shape[1]) or not mask[c, e] or nb[c, e] < 0:
             col.add("plan", -1.0, c, e, f"cell {c}: its exit face {e} is not a real interior face "
@@ -226,7 +232,7 @@ def _check_plan(g, col: _Collector):
             continue
         succ[c] = m
     # follow chains; a chain longer than C steps has a cycle
-    for c in np.flatnonzero(kind == CELL_INTERMEDIATE):
+    for c in np.flatnonzero(intermediate):
         if succ[c] < 0:
             continue
         seen, x = [c], int(succ[c])
@@ -247,6 +253,83 @@ def _check_plan(g, col: _Collector):
                         f"ends before the goal cell {gc}")
     col.margins.setdefault("plan", 1.0)
     return gc
+
+
+def _check_attractor(col: _Collector, c, e, p, N, Bo, faces, d_c):
+    """Proposition 2 for the cell field unit(p - x): p in the closure of C' minus C."""
+    ne = N[e]
+    m_exit = ne @ p - Bo[e]
+    col.add("prop2-exit", m_exit / d_c, c, e,
+            f"cell {c}: attractor p = {_fmt(p)} lies {-m_exit:.4g} inside the exit face {e}'s "
+            "line; Proposition 2 needs p on or beyond the exit face (n_e . p >= offset_e), "
+            "e.g. at the exit face's centroid", closed=True)
+    for j in faces:
+        if j == e:
+            continue
+        m_side = Bo[j] - N[j] @ p
+        col.add("prop2-side", m_side / d_c, c, j,
+                f"cell {c}: attractor p = {_fmt(p)} lies {-m_side:.4g} beyond face {j} (not the "
+                f"exit face {e}); Proposition 2 needs p inside every other face's half-space, "
+                "or trajectories can leave through that face", closed=True)
+
+
+def _check_constant(col: _Collector, c, e, u, N, faces, Bo, cell_vertices):
+    """Definition 2 for a constant cell field u (exact).
+
+    1) every x in C flows to a point of the exit face (V = a (y - x), y in f_e):
+       the ray x + t u leaves C through f_e for every x, i.e. `u . n_e > 0`
+       ("def2-exit") and `u . n_f <= 0` for every other face ("def2-side");
+    2) the sign of u . n on a GVD face is constant: always true for a constant u;
+    3) the transition graph among the regions of influence is acyclic and ends at
+       the exit face's region ("def2-transitions"): u crosses the GVD face between
+       the regions of f and g from f to g iff u . (n_g - n_f) > 0, so n . u orders
+       every transition and no cycle exists; the check builds the graph from the
+       regions' shared facets and reports a region other than the exit face's with
+       no way out.
+    """
+    if not np.all(np.isfinite(u)) or not np.linalg.norm(u) > 0:
+        col.add("def2-exit", -np.inf, c, e, f"cell {c}: constant cell field {_fmt(u)} is zero or "
+                "not finite")
+        return
+    w = _unit(u)
+    col.add("def2-exit", float(w @ N[e]), c, e,
+            f"cell {c}: the constant cell field {_fmt(u)} does not point across the exit face {e} "
+            f"(u . n_e = {w @ N[e]:.4g} <= 0)")
+    for j in faces:
+        if j != e:
+            col.add("def2-side", float(-w @ N[j]), c, int(j),
+                    f"cell {c}: the constant cell field {_fmt(u)} points out through face {j} "
+                    f"(u . n = {w @ N[j]:.4g} > 0), so trajectories near that face do not reach "
+                    f"the exit face {e} (Definition 2, condition 1)", closed=True)
+    if cell_vertices is None:
+        return
+    k = {int(j): i for i, j in enumerate(faces)}
+    regions = {int(j): region_vertices(N[faces], Bo[faces], cell_vertices, k[int(j)]) for j in faces}
+    d = N.shape[1]
+    worst = 1.0
+    for f in faces:
+        f = int(f)
+        if f == e or len(regions[f]) == 0:
+            continue
+        out = False
+        for g in faces:
+            g = int(g)
+            if g == f or len(regions[g]) == 0:
+                continue
+            # the shared GVD facet: region f's vertices on the bisector of f and g
+            rho = (Bo[f] - regions[f] @ N[f]) - (Bo[g] - regions[f] @ N[g])
+            on = regions[f][np.abs(rho) <= 1e-9 * (1 + np.abs(regions[f]).max())]
+            if len(on) >= d and np.linalg.matrix_rank(on[1:] - on[0], tol=1e-9) >= d - 1 \
+                    and w @ (N[g] - N[f]) > 0:
+                out = True
+        if not out:
+            worst = -1.0
+            col.add("def2-transitions", -1.0, c, f,
+                    f"cell {c}: under the constant cell field {_fmt(u)} the region of influence "
+                    f"of face {f} has no transition to another region, so the transition graph "
+                    f"does not end at the exit face {e} (Definition 2, condition 3)")
+    if worst > 0:
+        col.add("def2-transitions", worst, c, e, "")
 
 
 def certify(field: Field) -> Certificate:
@@ -359,24 +442,16 @@ def certify(field: Field) -> Certificate:
                 col.add("shared-face", -1.0, c, e,
                         f"cell {c}: exit face {e} and face {int(back[0])} of cell {m} use different "
                         "face vectors, so the field is discontinuous where trajectories cross")
-        # attractor, Proposition 2
+        constant = kind[c] == CELL_CONSTANT
         p = P[c]
-        if not np.all(np.isfinite(p)):
+        if constant:
+            _check_constant(col, c, e, p, N[c], faces, Bo[c], verts(c))
+        # attractor, Proposition 2
+        elif not np.all(np.isfinite(p)):
             col.add("prop2-exit", -np.inf, c, e, f"cell {c}: attractor {_fmt(p)} is not finite")
             continue
-        m_exit = ne @ p - Bo[c, e]
-        col.add("prop2-exit", m_exit / d_c, c, e,
-                f"cell {c}: attractor p = {_fmt(p)} lies {-m_exit:.4g} inside the exit face {e}'s "
-                "line; Proposition 2 needs p on or beyond the exit face (n_e . p >= offset_e), "
-                "e.g. at the exit face's centroid", closed=True)
-        for j in faces:
-            if j == e:
-                continue
-            m_side = Bo[c, j] - N[c, j] @ p
-            col.add("prop2-side", m_side / d_c, c, j,
-                    f"cell {c}: attractor p = {_fmt(p)} lies {-m_side:.4g} beyond face {j} (not the "
-                    f"exit face {e}); Proposition 2 needs p inside every other face's half-space, "
-                    "or trajectories can leave through that face", closed=True)
+        else:
+            _check_attractor(col, c, e, p, N[c], Bo[c], faces, d_c)
         # face vectors, Definition 3
         for j in faces:
             v = FV[slot[c, j]]
@@ -401,7 +476,7 @@ def certify(field: Field) -> Certificate:
                     f"n_fe = {_fmt(nfe)})" + share_note(c, j))
         # Theorem 1's hypotheses at the vertices of each region of influence
         cv = verts(c)
-        if cv is None:
+        if cv is None or constant:
             continue
         for j in faces:
             R = region_vertices(N[c, faces], Bo[c, faces], cv, int(np.flatnonzero(faces == j)[0]))

@@ -27,10 +27,12 @@ Cell fields (the attractor p of `unit(p - x)` per intermediate cell):
   face's outward normal, clamped to 90 % of the largest admissible step (p must stay
   inside every other face's half-space, Proposition 2);
 * `"constant"`: where the cell minus its exit face is unbounded in a direction `u`
-  with `u . n_e > 0` (a small LP), the attractor is put `constant_distance` cell
-  diameters along the most exit-aligned such `u` beyond the exit centroid: the
-  field is then constant to within ~1 / constant_distance rad (the kernel has one
-  cell-field form, `unit(p - x)`). Other cells keep the exit centroid.
+  with `u . n_e > 0` (a small LP: `n_e . u > 0`, `n_f . u <= 0` for every other
+  face, which is exactly condition 1 of Definition 2 - every ray along u leaves
+  the cell through its exit face), the cell field is the constant `u` (the most
+  exit-aligned such direction; cell kind 2, `attractor` row = u). Other cells
+  keep the exit centroid. (`constant_distance` is accepted and unused: constant
+  fields used to be approximated by a far attractor.)
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ import numpy as np
 from ._complex import CellComplex
 from ._pack import face_slots, default_attractors
 from ._plan import Plan
+from ._types import CELL_CONSTANT, CELL_INTERMEDIATE
 
 __all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "slot_constraints", "attractors", "DEFAULT_OPTIONS"]
 
@@ -177,13 +180,16 @@ def _constant_direction(normals, e):
 
 
 def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, exit_point=0.25,
-               depth=0.25, constant_distance=100.0):
-    """Attractors `(C, d)` of a named cell-field family (host side)."""
+               depth=0.25, constant_distance=100.0, return_constant: bool = False):
+    """Attractors `(C, d)` of a named cell-field family (host side); with
+    `return_constant`, also the `(C,)` mask of cells given a constant cell field
+    (their rows are its unit direction)."""
     if family not in CELL_FIELDS:
         raise ValueError(f"cell_field must be one of {CELL_FIELDS} or a (C, d) array, got {family!r}")
     att = default_attractors(cx, plan)
+    constant = np.zeros(cx.n_cells, bool)
     if family == "exit-centroid":
-        return att
+        return (att, constant) if return_constant else att
     if not 0 <= exit_point <= 1:
         raise ValueError(f"exit_point must be in [0, 1], got {exit_point}")
     diam = _diameters(cx)
@@ -203,8 +209,9 @@ def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, ex
         else:  # constant
             u = _constant_direction(n, e)
             if u is not None:
-                att[c] = ce + constant_distance * diam[c] * u
-    return att
+                att[c] = u
+                constant[c] = True
+    return (att, constant) if return_constant else att
 
 
 def _user_array(value, like, name: str, meaning: str) -> np.ndarray:
@@ -239,11 +246,15 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     else:
         fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
         params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
+    geom = field.geometry
+    kind = np.asarray(geom.cell_kind)
+    kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
     if isinstance(cell_field, str):
         if cell_field != "exit-centroid":
-            att = attractors(cx, plan, cell_field, exit_point=opts["exit_point"], depth=opts["depth"],
-                             constant_distance=opts["constant_distance"])
+            att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
+                                    depth=opts["depth"], return_constant=True)
             params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
+            kind = np.where(const, CELL_CONSTANT, kind)
     else:
         att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
         params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
@@ -254,7 +265,8 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         field_options=opts,
     )
     info = dataclasses.replace(field.info, options=options)
-    out = dataclasses.replace(field, params=params, info=info)
+    geom = dataclasses.replace(geom, cell_kind=jnp.asarray(kind, dtype=jnp.int32))
+    out = dataclasses.replace(field, geometry=geom, params=params, info=info)
     if strict:
         from ._certify import CertificationError, certify
 

@@ -14,7 +14,8 @@ For a point x in cell c (section IV of the main paper):
   (eqs. (1)-(2)); every derivative of b vanishes at 0 and 1;
 * V = unit((1 - b) V_f + b V_c): the face field on the face, the cell field on
   the region's other boundary, with V_c = unit(p - x) (attractor p) in an
-  intermediate cell and unit(goal - x) in the goal cell;
+  intermediate cell, the constant unit(p) in a cell of kind 2 (a constant cell
+  field, Definition 2) and unit(goal - x) in the goal cell;
 * in the goal cell V is multiplied by a smooth decay that is 1 outside the ball
   of radius `goal_radius` and vanishes linearly at the goal (eq. (5) asks for
   V_c(goal) = 0 and V_c . (goal - x) > 0; a linear decay converges
@@ -29,7 +30,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._types import CELL_GOAL, FieldGeometry, FieldParams
+from ._types import CELL_CONSTANT, CELL_GOAL, FieldGeometry, FieldParams
 
 __all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at"]
 
@@ -110,8 +111,9 @@ def vector_at(geom: FieldGeometry, params: FieldParams, x, c):
     b = bump(s)
     vf = params.face_vectors[geom.face_slot[c, i]]
     is_goal = kind == CELL_GOAL
-    target = jnp.where(is_goal, geom.goal, params.attractor[c])
-    vc = unit(target - x)
+    p = params.attractor[c]
+    # the cell field: toward the goal (goal cell), constant (kind 2) or toward p
+    vc = unit(jnp.where(kind == CELL_CONSTANT, p, jnp.where(is_goal, geom.goal, p) - x))
     v = unit((1 - b) * vf + b * vc)
     d2 = jnp.sum((geom.goal - x) ** 2)
     near = d2 > 0

@@ -30,8 +30,8 @@ onto the open set {g < 1 - mu}). Both sets are convex, in any dimension:
   vector is `unit(q(z))`. The centre is 0.75 times the perpendicular vector
   (`m_k <= a_k . v0 / 2` leaves it strictly inside).
 
-Goal and unreachable cells keep their attractors; a cell whose polytope is
-degenerate keeps its default attractor.
+Goal and unreachable cells keep their attractors, cells with a constant cell
+field keep it, and a cell whose polytope is degenerate keeps its attractor.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ import jax.numpy as jnp
 
 from ._errors import StartError
 from ._fields import slot_constraints
-from ._types import Field, FieldParams
+from ._types import CELL_INTERMEDIATE, Field, FieldParams
 
 __all__ = ["Parameterization", "Unconstrained", "parameterize", "make_step", "TuneStep", "tune",
            "TuneHistory"]
@@ -208,7 +208,8 @@ def parameterize(field: Field, *, depth: float = 2.0, margin: float = 0.05,
     center = np.zeros((C, d))
     scale = np.ones(C)
     free = np.zeros(C, bool)
-    for c in np.flatnonzero(plan.exit_face >= 0):
+    kind = np.asarray(field.geometry.cell_kind)
+    for c in np.flatnonzero((plan.exit_face >= 0) & (kind == CELL_INTERMEDIATE)):
         e = int(plan.exit_face[c])
         n, o = np.asarray(cx.normals[c], np.float64), np.asarray(cx.offsets[c], np.float64)
         v = np.asarray(cx.vertices[c], np.float64)

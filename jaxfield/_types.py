@@ -20,11 +20,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-__all__ = ["FieldGeometry", "FieldParams", "Field", "FieldInfo", "CELL_INTERMEDIATE", "CELL_GOAL", "CELL_UNREACHABLE"]
+__all__ = ["FieldGeometry", "FieldParams", "Field", "FieldInfo", "CELL_INTERMEDIATE", "CELL_GOAL",
+           "CELL_UNREACHABLE", "CELL_CONSTANT"]
 
 CELL_INTERMEDIATE = 0
 CELL_GOAL = 1
 CELL_UNREACHABLE = -1
+CELL_CONSTANT = 2  # an intermediate cell whose cell field is a constant vector
 
 
 @jax.tree_util.register_dataclass
@@ -43,7 +45,9 @@ class FieldGeometry:
         face_slot: `(C, F)` int32 row of `FieldParams.face_vectors` used by each
             face; the two cells of a face the plan crosses share one row.
         exit_face: `(C,)` int32 exit face, -1 for the goal cell and unreachable cells.
-        cell_kind: `(C,)` int32: 0 intermediate, 1 goal cell, -1 unreachable.
+        cell_kind: `(C,)` int32: 0 intermediate (cell field `unit(p - x)`), 2
+            intermediate with a constant cell field (`FieldParams.attractor`'s row
+            is then its direction), 1 goal cell, -1 unreachable.
         goal: `(d,)` goal point.
         goal_radius: `()` radius of the ball around the goal where the field decays to 0.
         locate_tol: `()` slack allowed when testing that a point lies in a cell.
@@ -95,7 +99,8 @@ class FieldParams:
 
     Attributes:
         attractor: `(C, d)` the point p of each intermediate cell's field
-            `unit(p - x)` (the goal cell's row is unused: its field aims at the goal).
+            `unit(p - x)`; for a cell of kind 2 (constant cell field) the field's
+            direction; the goal cell's row is unused (its field aims at the goal).
         face_vectors: `(S, d)` constant face vector fields, one row per face slot.
     """
 

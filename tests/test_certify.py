@@ -182,6 +182,29 @@ def test_zero_face_vector_is_reported(rooms):
     assert any(v.condition == "face-vector" for v in cert.violations)
 
 
+def test_constant_cell_field_conditions_fire():
+    """Exact constant cell fields (Definition 2): the family certifies; a direction
+    pointing back through the exit face, or out through a side face, is reported."""
+    env = ALL_MAPS["u_trap"]()
+    field = jf.build_field(env, cell_field="constant")
+    kind = np.asarray(field.geometry.cell_kind)
+    assert (kind == 2).sum() >= 3
+    cert = jf.certify(field)
+    assert cert.ok, cert.summary()
+    assert {"def2-exit", "def2-side", "def2-transitions"} <= set(cert.margins)
+    c = int(np.flatnonzero(kind == 2)[0])
+    cx, plan = field.info.complex, field.info.plan
+    e = int(plan.exit_face[c])
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = -np.asarray(cx.normals[c][e])  # straight back across the exit face
+    cert = jf.certify(_with(field, attractor=att))
+    assert _found(cert, c, e, "def2-exit")
+    side = next(j for j in range(len(cx.offsets[c])) if j != e)
+    att[c] = np.asarray(cx.normals[c][e]) + 2 * np.asarray(cx.normals[c][side])
+    cert = jf.certify(_with(field, attractor=att))
+    assert _found(cert, c, side, "def2-side")
+
+
 def test_strict_refuses_user_parameters(rooms):
     env, field = rooms
     att = np.asarray(field.params.attractor).copy()
