@@ -73,3 +73,43 @@ from ._ballbox import (
     growth_map as growth_map,
     reachable_box as reachable_box,
 )
+from ._tracking import (
+    CarLike as CarLike,
+    CurvatureCheck as CurvatureCheck,
+    TrackingError as TrackingError,
+    TrackRollout as TrackRollout,
+    Unicycle as Unicycle,
+    curvature_check as curvature_check,
+    field_curvature as field_curvature,
+    heading_of as heading_of,
+    replay as replay,
+    track as track,
+)
+from ._chained import (
+    ChainedFormError as ChainedFormError,
+    chained_domain as chained_domain,
+    chained_inputs as chained_inputs,
+    from_chained as from_chained,
+    inputs_from_chained as inputs_from_chained,
+    to_chained as to_chained,
+)
+from ._steering import (
+    SinPath as SinPath,
+    SteeringError as SteeringError,
+    SteerPath as SteerPath,
+    count_cusps as count_cusps,
+    lemma71_bound as lemma71_bound,
+    reeds_shepp as reeds_shepp,
+    steer_sin as steer_sin,
+    steer_sin_car as steer_sin_car,
+)
+from ._approximate import (
+    ApproximationError as ApproximationError,
+    FeasiblePath as FeasiblePath,
+    Feasibility as Feasibility,
+    approximate_holonomic as approximate_holonomic,
+    approximate_path as approximate_path,
+    check_feasible as check_feasible,
+    holonomic_path as holonomic_path,
+    metric_complexity as metric_complexity,
+)
