@@ -39,17 +39,20 @@ def bump(s):
     """The C-infinity step b(s): 0 for s <= 0, 1 for s >= 1, smooth between.
 
     b = lambda(s) / (lambda(s) + lambda(1-s)) = 1 / (1 + (s/u) exp((u - s) / (s u))),
-    u = 1 - s: one exp, no log. Where the exponent passes +-80, b is within
-    1e-33 of 0 or 1 (as are its derivatives) and is set to exactly 0 or 1, so
-    nothing overflows and b stays monotone.
+    u = 1 - s: one exp, no log. Where the exponent passes +-L, b is within
+    exp(-L) of 0 or 1 (as are its derivatives) and is set to exactly 0 or 1, so
+    nothing overflows and b stays monotone: L = 80 in float64; in float32 L = 30
+    (exp(-30) ~ 1e-13, far below float32's resolution), because the chain rule
+    squares exp(L) there and exp(2 x 80) overflows float32 (NaN derivatives).
     """
+    lim = 80.0 if s.dtype == jnp.float64 else 30.0
     inside = (s > 0) & (s < 1)
     t = jnp.where(inside, s, 0.5)
     u = 1 - t
     z = (u - t) / (t * u)
-    mid = inside & (jnp.abs(z) < 80.0)
+    mid = inside & (jnp.abs(z) < lim)
     zs = jnp.where(mid, z, 0.0)
-    one = jnp.where((s >= 1) | (inside & (z <= -80.0)), 1.0, 0.0)
+    one = jnp.where((s >= 1) | (inside & (z <= -lim)), 1.0, 0.0)
     return jnp.where(mid, 1 / (1 + (t / u) * jnp.exp(zs)), one.astype(s.dtype))
 
 

@@ -342,3 +342,15 @@ def test_evaluate_compiles_once_per_shape(random_fields):
         jf.evaluate(tuned, pts + 0.01)
         jf.evaluate(field, pts * 0.5)
         assert _field._evaluate._cache_size() == n0
+
+
+def test_bump_derivatives_finite_in_float32():
+    """Near the cut-off the chain rule squares exp(L): with L = 80 that overflowed
+    float32 and gave NaN derivatives (seen by the tracking law's Jacobian)."""
+    from jaxfield._kernel import bump
+
+    s = jnp.linspace(1e-5, 1 - 1e-5, 400_001, dtype=jnp.float32)
+    d1 = jax.vmap(jax.grad(bump))(s)
+    d2 = jax.vmap(jax.grad(jax.grad(bump)))(s)
+    assert bool(jnp.all(jnp.isfinite(d1))) and bool(jnp.all(jnp.isfinite(d2)))
+    assert float(d1.min()) >= 0  # monotone
