@@ -102,3 +102,84 @@ class ShortestPaths:
         a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
         return float(np.abs(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
                                        np.sum(a * b, axis=1))).sum())
+
+
+def _cross(o, a, b) -> float:
+    return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+
+def funnel(start, goal, portals) -> np.ndarray:
+    """Shortest path from `start` to `goal` through a sequence of portals (segments
+    `(left, right)` as seen travelling forward), by string pulling (the "simple
+    stupid funnel" algorithm). Returns the `(k, 2)` polyline."""
+    s, g = np.asarray(start, float), np.asarray(goal, float)
+    ports = [(s, s)] + [(np.asarray(a, float), np.asarray(b, float)) for a, b in portals] + [(g, g)]
+    path = [s]
+    apex, left, right = s, s, s
+    ai = li = ri = 0
+    i = 1
+    while i < len(ports):
+        pl, pr = ports[i]
+        # tighten the right side (right must stay clockwise of left)
+        if _cross(apex, right, pr) >= 0:
+            if np.array_equal(apex, right) or _cross(apex, left, pr) < 0:
+                right, ri = pr, i
+            else:  # right crossed over left: left is a corner of the path
+                path.append(left)
+                apex, ai = left, li
+                left = right = apex
+                li = ri = ai
+                i = ai + 1
+                continue
+        if _cross(apex, left, pl) <= 0:
+            if np.array_equal(apex, left) or _cross(apex, right, pl) > 0:
+                left, li = pl, i
+            else:
+                path.append(right)
+                apex, ai = right, ri
+                left = right = apex
+                li = ri = ai
+                i = ai + 1
+                continue
+        i += 1
+    path.append(g)
+    out = [path[0]]
+    for p in path[1:]:
+        if not np.allclose(p, out[-1]):
+            out.append(p)
+    return np.asarray(out)
+
+
+def corridor_path(field, start) -> np.ndarray:
+    """The shortest path from `start` to the goal inside the field's planned corridor
+    (the cells the discrete plan visits, crossing their exit faces): the best any
+    field on this decomposition and plan can do."""
+    import jaxfield as jf
+
+    cx, plan = field.info.complex, field.info.plan
+    c = int(np.asarray(jf.locate(field, np.asarray(start)[None]))[0])
+    portals = []
+    while c != plan.goal_cell and c >= 0:
+        e = int(plan.exit_face[c])
+        a, b = np.asarray(cx.face_vertices[c][e], float)
+        n = np.asarray(cx.normals[c][e], float)
+        # travelling along n, "left" is the endpoint on n's left
+        mid = 0.5 * (a + b)
+        if n[0] * (a - mid)[1] - n[1] * (a - mid)[0] > 0:
+            portals.append((a, b))
+        else:
+            portals.append((b, a))
+        c = int(plan.successor[c])
+    return funnel(start, np.asarray(field.goal), portals)
+
+
+def polyline_bending(p) -> float:
+    p = np.asarray(p)
+    if len(p) < 3:
+        return 0.0
+    a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
+    return float(np.abs(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))).sum())
+
+
+def polyline_length(p) -> float:
+    return float(np.linalg.norm(np.diff(np.asarray(p), axis=0), axis=1).sum())

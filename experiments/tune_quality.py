@@ -6,7 +6,10 @@ iterates, and report on 1,000 *different* random starts, for the default field
 and each tuned one: total bending, squared curvature, median length over the
 exact shortest path (visibility graph, `_shortest.py`), time to goal,
 double-integrator control effort, success rate, collisions (shapely), the
-certificate and the tuning wall time. Prints one JSON object per run and writes
+certificate and the tuning wall time. Two references bound what any field can
+do: the exact shortest path's bending, and the bending of the shortest path
+inside the planned corridor (string pulling through the plan's exit faces: the
+best path of the decomposition's plan, which tuning does not change). Prints one JSON object per run and writes
 them all (plus a Markdown table) to --out.
 
     python experiments/tune_quality.py                       # everything (long)
@@ -28,11 +31,12 @@ sys.path.insert(0, str(HERE))
 
 import numpy as np  # noqa: E402
 import jax  # noqa: E402
+import shapely  # noqa: E402
 
 import jaxfield as jf  # noqa: E402
 from jaxfield.cli import _auto_steps, _collisions  # noqa: E402
 from maps import maze, random_clutter, sample_free, spiral, u_trap  # noqa: E402
-from _shortest import ShortestPaths  # noqa: E402
+from _shortest import ShortestPaths, corridor_path, polyline_bending, polyline_length  # noqa: E402
 
 MAPS = {
     "office": lambda: jf.example_environment(),
@@ -48,8 +52,22 @@ def evaluate_field(field, env, starts, shortest, dt):
     steps = _auto_steps(field, dt)
     r = jf.rollout(field, starts, dt=dt, steps=steps)
     m = jf.losses.metrics(r, field)
-    bad, _ = _collisions(env.free, np.asarray(r.positions))
-    ratio = m["path_length"] / shortest
+    pos = np.asarray(r.positions)
+    bad, _ = _collisions(env.free, pos)
+    flat = pos.reshape(-1, 2)
+    out_states = ~shapely.covers(env.free, shapely.points(flat)).reshape(pos.shape[:2])
+    # a trajectory whose states are all in the free space can still have a chord
+    # (straight segment between consecutive RK4 states) clipping an obstacle corner
+    depth = 0.0
+    for k in np.flatnonzero(bad & ~out_states.any(axis=1)):
+        outside = shapely.difference(shapely.LineString(pos[k]), env.free)
+        # the deepest point of a clipped chord lies inside it, not at its ends
+        pts = shapely.get_coordinates(shapely.segmentize(outside, 1e-4 * env.diameter))
+        if len(pts):
+            depth = max(depth, float(np.max(shapely.distance(env.free, shapely.points(pts)))))
+    # path length plus the straight remainder to the goal (trajectories stop within
+    # the goal tolerance; the shortest path runs to the goal itself)
+    ratio = m["length"] / shortest
     return r, dict(
         bending=float(np.mean(m["bending"])),
         curvature=float(np.mean(m["curvature"])),
@@ -59,6 +77,8 @@ def evaluate_field(field, env, starts, shortest, dt):
         control_effort=float(np.mean(m["control_effort"])),
         success=float(np.mean(m["reached"])),
         collisions=int(bad.sum()),
+        states_outside=int(out_states.any(axis=1).sum()),
+        max_chord_clip=depth,
     )
 
 
@@ -78,7 +98,13 @@ def main(argv=None):
     p.add_argument("--figures", default=str(HERE.parent / "docs" / "img"),
                    help="folder for before/after figures ('' for none)")
     p.add_argument("--out", default=str(HERE / "results" / "tune_quality.json"))
+    p.add_argument("--report", nargs="+", metavar="JSON",
+                   help="only print the Markdown table of these result files")
     args = p.parse_args(argv)
+    if args.report:
+        runs = sum((json.loads(Path(f).read_text())["runs"] for f in args.report), [])
+        print(table(runs))
+        return
     runs = []
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -99,6 +125,10 @@ def main(argv=None):
             r0, base = evaluate_field(field, env, test, shortest, args.dt)
             cert0 = jf.certify(field)
             base.update(certified=bool(cert0.ok))
+            corr = [corridor_path(field, x) for x in test]
+            floor = dict(corridor_bending=float(np.mean([polyline_bending(c) for c in corr])),
+                         corridor_length_over_shortest_median=float(np.median(
+                             np.array([polyline_length(c) for c in corr]) / shortest)))
             for obj in args.objectives.split(","):
                 key = dict(map=name, method=method, objective=obj)
                 runs = [r for r in runs if {k: r[k] for k in key} != key]
@@ -124,8 +154,10 @@ def main(argv=None):
                            tune_seconds=tune_s, first_step_seconds=float(hist.seconds[0]),
                            iterates_certified=checked[0], iterate_failures=failures,
                            loss_first=float(hist.loss[0]), loss_best=float(hist.loss[hist.best_step]),
+                           nonfinite_gradients=int(hist.nonfinite_gradients.sum()),
+                           steps_with_nonfinite_gradients=int((hist.nonfinite_gradients > 0).sum()),
                            default=base, tuned=after, shortest_path_seconds=sp_s,
-                           shortest_path_bending=sp_bending)
+                           shortest_path_bending=sp_bending, **floor)
                 for m in ("bending", "curvature", "control_effort", "time_to_goal"):
                     run[f"{m}_reduction"] = 1 - after[m] / base[m] if base[m] else None
                 print(json.dumps(run), flush=True)
@@ -145,9 +177,10 @@ def main(argv=None):
 
 
 def table(runs) -> str:
-    head = ("| map | method | cells | objective | bending (default → tuned) [shortest path's] | curvature | "
-            "length / shortest (median) | time to goal | control effort | success | collisions "
-            "| certified (iterates) | tune s |")
+    head = ("| map | method | cells | objective | bending (default → tuned) [shortest path's, "
+            "corridor path's] | curvature | "
+            "length / shortest (median) | time to goal | control effort | success "
+            "| collisions: polylines (states; chord depth) | certified (iterates) | tune s |")
     lines = [head, "|" + "---|" * 13]
     for r in runs:
         b, a = r["default"], r["tuned"]
@@ -155,12 +188,14 @@ def table(runs) -> str:
         lines.append(
             f"| {r['map']} | {r['method']} | {r['cells']} | {r['objective']} | "
             f"{f('bending')} ({-100 * r['bending_reduction']:+.0f}%) "
-            f"[{r.get('shortest_path_bending', float('nan')):.3g}] | "
+            f"[{r.get('shortest_path_bending', float('nan')):.3g}, "
+            f"{r.get('corridor_bending', float('nan')):.3g}] | "
             f"{f('curvature')} ({-100 * r['curvature_reduction']:+.0f}%) | "
             f"{f('length_over_shortest_median', '{:.3f}')} | {f('time_to_goal')} | "
             f"{f('control_effort')} ({-100 * r['control_effort_reduction']:+.0f}%) | "
             f"{100 * b['success']:.0f}% → {100 * a['success']:.0f}% | "
-            f"{b['collisions']} → {a['collisions']} | {a['certified']} "
+            f"{b['collisions']} → {a['collisions']} ({a['states_outside']} states; chords "
+            f"≤ {a['max_chord_clip']:.1e}) | {a['certified']} "
             f"({r['iterates_certified']}, {len(r['iterate_failures'])} failed) | "
             f"{r['tune_seconds']:.0f} |")
     return "\n".join(lines)

@@ -195,9 +195,10 @@ def _active_pass(n: int) -> int:
 
 
 def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_done,
-                  integrator="rk4", summary_only=False):
+                  integrator="rk4", summary_only=False, refine=(8, 64, 512)):
     """The rollout of one batch (not jitted here: `_rollout` jits it, the sharded
-    path runs it per device under `shard_map`)."""
+    path runs it per device under `shard_map`). `refine`: the substep counts of
+    the retries of a suspect step (see `_safe_step`)."""
     geom, params = field.geometry, field.params
     method = INTEGRATORS[integrator]
     c0 = locate_points(geom, starts)
@@ -216,12 +217,12 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
             moving = ~reached & (c >= 0)
             x_new, c_new = on_subset(
                 moving,
-                lambda xb, cb: _safe_step(geom, params, xb, cb, dt, method=method),
+                lambda xb, cb: _safe_step(geom, params, xb, cb, dt, refine, method=method),
                 (x, c), (x, c), size=_active_pass(n))
             # a trajectory outside every cell has no field: NaN, as a full step gives
             x_new = jnp.where((~reached & (c < 0))[:, None], jnp.nan, x_new)
         else:
-            x_new, c_new = _safe_step(geom, params, x, c, dt, method=method, compact=False)
+            x_new, c_new = _safe_step(geom, params, x, c, dt, refine, method=method, compact=False)
             x_new = jnp.where(reached[:, None], x, x_new)
             c_new = jnp.where(reached, c, c_new)
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)

@@ -311,6 +311,8 @@ class TuneStep:
         z0: the initial unconstrained parameters (the field's own, pulled inside).
         optimizer: the optax optimiser.
         dt, horizon: the rollout used inside the loss.
+        step_with_stats: `step` that also returns the number of non-finite
+            gradient entries it dropped (set to 0 before the update).
     """
 
     step: Callable
@@ -321,6 +323,7 @@ class TuneStep:
     field0: Field
     dt: float
     horizon: int
+    step_with_stats: Callable | None = None
 
     def init(self):
         """(z0, opt_state) to start a loop from."""
@@ -335,8 +338,11 @@ def _loss_of(field, par, dt, tol, z, starts, *, fn, horizon, integrator):
     from ._rollout import _rollout_body
 
     f = par.field(field, z)
+    # one retry level (8 substeps) for a step that jumps a thin cell: a deeper one
+    # would cost every step it triggers several times the step itself, in both
+    # passes; a row that is still suspect stays put for that step
     r = _rollout_body(f, starts, dt, tol, steps=horizon, save_every=1, stop_when_done=False,
-                      integrator=integrator)
+                      integrator=integrator, refine=(8,))
     return fn(r, f)
 
 
@@ -352,12 +358,17 @@ def _step(field, par, dt, tol, z, opt_state, starts, *, optimizer, fn, horizon, 
 
     value, grads = jax.value_and_grad(_loss_of, argnums=4)(
         field, par, dt, tol, z, starts, fn=fn, horizon=horizon, integrator=integrator)
+    # a non-finite gradient entry (a float32 overflow somewhere in a long reverse
+    # pass) is dropped rather than allowed to turn the parameters into NaN: any
+    # finite z maps to an admissible field, a NaN one does not; tune() counts them
+    bad = sum(jnp.sum(~jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads))
+    grads = jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads)
     updates, opt_state = optimizer.update(grads, opt_state, z)
-    return optax.apply_updates(z, updates), opt_state, value
+    return optax.apply_updates(z, updates), opt_state, value, bad
 
 
 @functools.lru_cache(maxsize=None)
-def _default_optimizer(learning_rate: float = 0.02):
+def _default_optimizer(learning_rate: float = 0.1):
     """optax.adam(learning_rate), one instance per rate, so that runs with the default
     optimiser share compiled code."""
     import optax
@@ -368,11 +379,11 @@ def _default_optimizer(learning_rate: float = 0.02):
 def make_step(field: Field, loss="bending", optimizer=None, *, dt: float | None = None,
               horizon: int | None = None, integrator: str = "heun", goal_tol: float | None = None,
               depth: float = 2.0, margin: float = 0.05, shrink: float = 0.01,
-              init: str = "field", learning_rate: float = 0.02) -> TuneStep:
+              init: str = "field", learning_rate: float = 0.1) -> TuneStep:
     """The jitted optimisation step of `tune`, for writing your own loop.
 
     ```python
-    ts = jf.make_step(field, loss="bending", optimizer=optax.adam(0.02))
+    ts = jf.make_step(field, loss="bending", optimizer=optax.adam(0.1))
     z, opt_state = ts.init()
     for k in range(200):
         z, opt_state, value = ts.step(z, opt_state, starts)
@@ -402,10 +413,15 @@ def make_step(field: Field, loss="bending", optimizer=None, *, dt: float | None 
     tol = 0.25 * float(field.geometry.goal_radius) if goal_tol is None else float(goal_tol)
     args = (field, par, jnp.asarray(dt, field.dtype), jnp.asarray(tol, field.dtype))
     static = dict(fn=fn, horizon=horizon, integrator=integrator)
-    step = functools.partial(_step, *args, optimizer=optimizer, **static)
+    with_stats = functools.partial(_step, *args, optimizer=optimizer, **static)
+
+    def step(z, opt_state, starts):
+        return with_stats(z, opt_state, starts)[:3]
+
     loss_fn = functools.partial(_loss_jit, *args, **static)
     return TuneStep(step=step, loss=loss_fn, parameterization=par, z0=z0,
-                    optimizer=optimizer, field0=field, dt=dt, horizon=horizon)
+                    optimizer=optimizer, field0=field, dt=dt, horizon=horizon,
+                    step_with_stats=with_stats)
 
 
 @dataclass(frozen=True)
@@ -418,6 +434,8 @@ class TuneHistory:
         seconds: wall time per update (the first includes compilation).
         dt, horizon: the rollout inside the loss.
         loss_name: what was optimised.
+        nonfinite_gradients: `(steps,)` gradient entries that were not finite at
+            each update and were dropped (0 in a healthy run).
     """
 
     loss: np.ndarray
@@ -426,6 +444,7 @@ class TuneHistory:
     dt: float
     horizon: int
     loss_name: str = ""
+    nonfinite_gradients: np.ndarray = dc_field(default_factory=lambda: np.zeros(0, np.int64))
     extra: dict = dc_field(default_factory=dict)
 
     @property
@@ -466,7 +485,7 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
          batch_size: int | None = None, dt: float | None = None, horizon: int | None = None,
          integrator: str = "heun", goal_tol: float | None = None, depth: float = 2.0,
          margin: float = 0.05, shrink: float = 0.01, init: str = "field",
-         learning_rate: float = 0.02, progress: bool | Callable = False,
+         learning_rate: float = 0.1, progress: bool | Callable = False,
          callback: Callable | None = None):
     """Tune the field's attractors and face vectors for path quality, keeping the
     guarantee: every iterate is an admissible field (see the module docstring).
@@ -475,15 +494,17 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
     from `jaxfield.losses` ("bending", "length", "curvature", "time_to_goal",
     "clearance", "control_effort"), a dict `{name: weight}`, or a callable of a
     `Rollout`. `steps` optimiser updates of `optimizer` (default
-    `optax.adam(learning_rate)`, rate 0.02), each on all starts or, with `batch_size`, on a random
-    batch drawn with `key` (a `jax.random` key, default key 0). `dt`/`horizon`:
+    `optax.adam(learning_rate)`, rate 0.1), each on all starts or, with
+    `batch_size`, on a random batch drawn with `key` (a `jax.random` key, default
+    key 0). `dt`/`horizon`:
     the rollout inside the loss (default 400 steps long enough for the slowest
     start). `progress`: True for a progress bar on stderr, or a callable
     `progress(k, steps, loss)`. `callback(k, field_k, loss_k)` is called on the
     host with each iterate (e.g. to certify it).
 
-    Returns `(tuned_field, history)`: the iterate of lowest training loss (an
-    ordinary `Field`: evaluate, rollout, certify, save) and a `TuneHistory`.
+    Returns `(tuned_field, history)`: the iterate of lowest training loss (with
+    `batch_size`, whose losses are on different batches, the last iterate), an
+    ordinary `Field` (evaluate, rollout, certify, save), and a `TuneHistory`.
     """
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
@@ -496,7 +517,7 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
     key = jax.random.PRNGKey(0) if key is None else key
     z, opt_state = ts.init()
     n = x.shape[0]
-    values, secs = [], []
+    values, secs, dropped = [], [], []
     best, best_z = np.inf, z
     t0 = time.perf_counter()
     bar = progress if callable(progress) else (None if not progress else
@@ -509,8 +530,9 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
 
     for k in range(steps):
         t = time.perf_counter()
-        z_new, opt_state, value = ts.step(z, opt_state, batch(k))
+        z_new, opt_state, value, bad = ts.step_with_stats(z, opt_state, batch(k))
         value = float(value)
+        dropped.append(int(bad))
         secs.append(time.perf_counter() - t)
         values.append(value)
         if callback is not None:
@@ -524,18 +546,22 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
     values.append(final)
     if callback is not None:
         callback(steps, ts.field(z), final)
-    if np.isfinite(final) and final <= best:
+    if (np.isfinite(final) and final <= best) or (batch_size is not None and batch_size < n):
         best, best_z = final, z
     if bar is not None and not callable(progress):
         sys.stderr.write("\n")
     name = loss if isinstance(loss, str) else ("weighted" if isinstance(loss, dict) else
                                                getattr(loss, "__name__", "custom"))
     vals = np.asarray(values)
-    best_step = int(np.nanargmin(np.where(np.isfinite(vals), vals, np.inf))) if len(vals) else 0
+    if batch_size is not None and batch_size < n:
+        best_step = len(vals) - 1
+    else:
+        best_step = int(np.argmin(np.where(np.isfinite(vals), vals, np.inf)))
     tuned = ts.field(best_z)
     options = dict(tuned.info.options, tuned=dict(loss=name, steps=steps, dt=ts.dt,
                                                    horizon=ts.horizon))
     tuned = dataclasses.replace(tuned, info=dataclasses.replace(tuned.info, options=options))
     hist = TuneHistory(loss=vals, best_step=best_step, seconds=np.asarray(secs), dt=ts.dt,
-                       horizon=ts.horizon, loss_name=name)
+                       horizon=ts.horizon, loss_name=name,
+                       nonfinite_gradients=np.asarray(dropped, np.int64))
     return tuned, hist

@@ -698,7 +698,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="bending (default), length, curvature, time_to_goal, clearance, "
                         "control_effort, or weights like bending=1,length=0.1")
     t.add_argument("--steps", type=_count(0), default=200, help="Adam steps (default 200)")
-    t.add_argument("--lr", type=_positive_float, default=0.05, help="Adam step size (default 0.05)")
+    t.add_argument("--lr", type=_positive_float, default=0.1, help="Adam step size (default 0.1)")
     t.add_argument("--train", type=_count(1), default=256, help="training starts (default 256)")
     t.add_argument("--test", type=_count(1), default=200, help="held-out starts (default 200)")
     t.add_argument("--horizon", type=_count(2), default=400,
