@@ -33,6 +33,7 @@ Formulas (derived from the properties the paper states; the OCR is damaged):
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field as dc_field
 
@@ -533,11 +534,15 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
 
 # -------------------------------------------------------------- rollout -----
 
+def _vel(f, y):
+    """The field at points `y (N, 2)` (located first), 0 where it is not finite."""
+    c = jax.vmap(locate_point, in_axes=(None, 0))(f, y)
+    v = jax.vmap(vector_at, in_axes=(None, 0, 0))(f, y, c)
+    return jnp.where(jnp.isfinite(v), v, 0.0)
+
+
 def _rk4(f, x, dt):
-    def vel(y):
-        c = jax.vmap(locate_point, in_axes=(None, 0))(f, y)
-        v = jax.vmap(vector_at, in_axes=(None, 0, 0))(f, y, c)
-        return jnp.where(jnp.isfinite(v), v, 0.0)
+    vel = functools.partial(_vel, f)
     k1 = vel(x)
     k2 = vel(x + 0.5 * dt * k1)
     k3 = vel(x + 0.5 * dt * k2)
@@ -546,16 +551,11 @@ def _rk4(f, x, dt):
 
 
 def _euler(f, x, dt):
-    c = jax.vmap(locate_point, in_axes=(None, 0))(f, x)
-    v = jax.vmap(vector_at, in_axes=(None, 0, 0))(f, x, c)
-    return x + dt * jnp.where(jnp.isfinite(v), v, 0.0)
+    return x + dt * _vel(f, x)
 
 
 def _heun(f, x, dt):
-    def vel(y):
-        c = jax.vmap(locate_point, in_axes=(None, 0))(f, y)
-        v = jax.vmap(vector_at, in_axes=(None, 0, 0))(f, y, c)
-        return jnp.where(jnp.isfinite(v), v, 0.0)
+    vel = functools.partial(_vel, f)
     k1 = vel(x)
     k2 = vel(x + dt * k1)
     return x + dt / 2 * (k1 + k2)

@@ -120,16 +120,20 @@ def chained_domain(system: ControlSystem, q, slack: float = 1e-6):
     return ok
 
 
+def _input_map(system: ControlSystem, q, d, s):
+    """(L_D z1, L_D z2, L_S z2) at `q`: the chained inputs are v1 = L_D z1 u_d and
+    v2 = L_D z2 u_d + L_S z2 u_s for the drive field D and the steering field S."""
+    zs = _coordinate_functions(system)
+    D, S = system.fields[d], system.fields[s]
+    return _lie(zs[0], D)(q), _lie(zs[1], D)(q), _lie(zs[1], S)(q)
+
+
 def chained_inputs(system: ControlSystem, q, u):
     """Chained inputs `(v_1, v_2)` of the model's inputs `u (m,)` at one pose `q (n,)`."""
     d, s, kind = _roles(system)
     if kind == "chained":
         return jnp.asarray(u)
-    zs = _coordinate_functions(system)
-    D, S = system.fields[d], system.fields[s]
-    Lx = _lie(zs[0], D)(q)
-    z2D = _lie(zs[1], D)(q)
-    z2S = _lie(zs[1], S)(q)
+    Lx, z2D, z2S = _input_map(system, q, d, s)
     return jnp.stack([Lx * u[d], z2D * u[d] + z2S * u[s]])
 
 
@@ -138,11 +142,7 @@ def inputs_from_chained(system: ControlSystem, q, v):
     d, s, kind = _roles(system)
     if kind == "chained":
         return jnp.asarray(v)
-    zs = _coordinate_functions(system)
-    D, S = system.fields[d], system.fields[s]
-    Lx = _lie(zs[0], D)(q)
-    z2D = _lie(zs[1], D)(q)
-    z2S = _lie(zs[1], S)(q)
+    Lx, z2D, z2S = _input_map(system, q, d, s)
     ud = v[0] / Lx
     us = (v[1] - z2D * ud) / z2S
     out = [None, None]
