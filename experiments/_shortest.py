@@ -96,13 +96,7 @@ class ShortestPaths:
 
     def bending(self, start) -> float:
         """Total turning (radians) of the shortest path from `start`."""
-        p = self.path(start)
-        if len(p) < 3:
-            return 0.0
-        a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
-        return float(np.abs(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-                                       np.sum(a * b, axis=1))).sum())
-
+        return polyline_bending(self.path(start))
 
 def _cross(o, a, b) -> float:
     return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))

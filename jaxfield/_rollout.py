@@ -105,7 +105,7 @@ def _rk4(geom, params, x, c, dt, compact=True):
         k = _velocity(geom, params, y, cy)
         return k, acc + w[s] * k, ok & oks
 
-    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)), unroll=UNROLL_RK4)
+    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)))
     x_new = x + (dt / 6) * acc
     c_new, ok5 = _track(geom, x_new, c, compact)
     ok = ok & ok5 & jnp.all(jnp.isfinite(x_new), axis=1)
@@ -130,7 +130,6 @@ def _euler(geom, params, x, c, dt, compact=True):
     return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
 
 
-UNROLL_RK4 = False  # unrolled: ~2x faster reverse mode, ~3x longer compile
 INTEGRATORS = {"rk4": _rk4, "heun": _heun, "euler": _euler}
 
 
