@@ -68,6 +68,8 @@ def main():
     ap.add_argument("--samples", type=int, default=None)
     ap.add_argument("--resolution", type=float, default=0.05)
     ap.add_argument("--figure", default="docs/img/nd_arm.png")
+    ap.add_argument("--animation", default="docs/img/nd_arm.gif",
+                    help="GIF of the arm along its longest rollout ('' for none)")
     args = ap.parse_args()
     n_samples = args.samples or (1500 if args.quick else 5000)
     res = args.resolution
@@ -119,6 +121,11 @@ def main():
                      configurations_checked=int(P.shape[0] * P.shape[1]),
                      trajectories_with_collision=int((~ok.all(1)).sum())),
     )
+    t0 = time.perf_counter()
+    cert = jf.certify(field)
+    out["certify"] = dict(ok=bool(cert.ok), seconds=time.perf_counter() - t0,
+                          violations=len(cert.violations), min_margin=cert.min_margin)
+    log(f"certify ok={cert.ok} in {out['certify']['seconds']:.1f} s")
     log(f"success {reached.mean() * 100:.1f}%, collisions {out['rollout']['trajectories_with_collision']}, "
         f"coverage {covered.mean() * 100:.1f}%")
     if args.figure:
@@ -148,7 +155,44 @@ def main():
         fig.tight_layout()
         save_figure(fig, args.figure)
         out["figure"] = args.figure
+    if args.animation:
+        out["animation"] = animate(P, r, goal, args.animation)
     print(json.dumps(out, indent=1, default=float))
+
+
+def animate(P, r, goal, path, frames=60):
+    """A GIF of the arm along its longest rollout (matplotlib + pillow)."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.figure import Figure
+
+    k = int(np.argmax(np.asarray(r.steps_to_goal)))
+    traj = P[k][: max(2, int(np.asarray(r.steps_to_goal)[k]) + 1)]
+    idx = np.unique(np.linspace(0, len(traj) - 1, frames).round().astype(int))
+    fig = Figure(figsize=(4.5, 4.5))
+    ax = fig.add_subplot(1, 1, 1)
+    for o in OBSTACLES:
+        x, y = o.exterior.xy
+        ax.fill(x, y, color="#33363b")
+    jg = joints(goal)
+    ax.plot(jg[:, 0], jg[:, 1], "-o", ms=3, lw=2, color="#ffd21f", mec="k", alpha=0.8)
+    (arm,) = ax.plot([], [], "-o", ms=4, lw=2.5, color="#1f5fbf")
+    tip = joints(traj[idx])[:, -1]
+    (trace,) = ax.plot([], [], "-", lw=1, color="#bf3f1f")
+    ax.set_aspect("equal")
+    ax.set_xlim(-2.6, 2.6)
+    ax.set_ylim(-2.6, 2.6)
+    title = ax.set_title("")
+
+    def draw(i):
+        j = joints(traj[idx[i]])
+        arm.set_data(j[:, 0], j[:, 1])
+        trace.set_data(tip[: i + 1, 0], tip[: i + 1, 1])
+        title.set_text(f"3-link arm following the field, step {idx[i]} / {len(traj) - 1}")
+        return arm, trace, title
+
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    FuncAnimation(fig, draw, frames=len(idx), blit=False).save(path, writer=PillowWriter(fps=12))
+    return path
 
 
 if __name__ == "__main__":

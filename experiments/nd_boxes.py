@@ -156,7 +156,7 @@ def main():
         out["figure"] = args.figure
     for d, k in ((4, 4), (6, 2)):
         row, *_ = world(d, k, d, 0.05, 100 if q else 500, 0.005, 2500, rng,
-                        n_points=0, do_certify=not args.no_certify)
+                        n_points=100_000 if q else 1_000_000, do_certify=not args.no_certify)
         out["worlds"].append(row)
     w3 = out["worlds"][0]
     out["targets"] = {

@@ -21,12 +21,15 @@ and per face:
   attractor p lies in the closure of C' \\ C - on or beyond the exit face's
   hyperplane (`"prop2-exit"`) and inside every other face's half-space
   (`"prop2-side"`);
-* the hypotheses of Theorem 1's proof at the vertices of every region of
-  influence (the generalised Voronoi regions, clipped exactly): the cell field
-  does not point back across the bisector of f and e on f's region
-  (`"thm1-bisector"`) and does not point away from the exit face on the exit
-  face's region (`"thm1-exit"`). Both follow from Proposition 2; checked anyway
-  because they are what the proof uses;
+* the hypotheses of Theorem 1's proof on every region of influence (the
+  generalised Voronoi regions): the cell field does not point back across the
+  bisector of f and e on f's region (`"thm1-bisector"`) and does not point away
+  from the exit face on the exit face's region (`"thm1-exit"`). Both follow from
+  Proposition 2; checked anyway because they are what the proof uses. In 2-D
+  they are evaluated at the exact vertices of the clipped regions; in d > 2,
+  when Proposition 2 holds, from the identity in `_thm1_from_prop2` (exact
+  margin for "thm1-exit", a lower bound for "thm1-bisector"), because an LP and
+  a halfspace intersection per region cost ~5 ms each;
 * the goal cell: the goal strictly inside, the face weights that make the
   regions the cones from the goal over each face (`"goal-regions"`), every face
   field inward (`"goal-inward"`) and `V_f . (x_g - x) > 0` on the closure of its
@@ -194,14 +197,19 @@ class _Collector:
         self.tol = tol
 
     def add(self, condition, margin, cell, face, message, closed=False):
-        """Record a margin; a violation if it fails (strict: > 0; closed: >= -tol)."""
+        """Record a margin; a violation if it fails (strict: > 0; closed: >= -tol).
+
+        `message` may be a callable returning the text: it is only built for a
+        violation (some messages search the whole slot table).
+        """
         m = float(margin)
         if closed and abs(m) <= self.tol:
             m = 0.0
         self.margins[condition] = min(self.margins.get(condition, np.inf), m)
         bad = (m < 0) if closed else not (m > 0)
         if bad:
-            self.violations.append(Violation(int(cell), int(face), condition, m, message))
+            text = message() if callable(message) else message
+            self.violations.append(Violation(int(cell), int(face), condition, m, text))
 
 
 def _unit(v):
@@ -271,6 +279,30 @@ def _check_attractor(col: _Collector, c, e, p, N, Bo, faces, d_c):
                 f"cell {c}: attractor p = {_fmt(p)} lies {-m_side:.4g} beyond face {j} (not the "
                 f"exit face {e}); Proposition 2 needs p inside every other face's half-space, "
                 "or trajectories can leave through that face", closed=True)
+
+
+def _thm1_from_prop2(col: _Collector, c, e, p, N, Bo, faces, d_c) -> bool:
+    """Theorem 1's hypotheses from Proposition 2's slacks, without region vertices.
+
+    With `s_e = n_e . p - o_e` and `s_j = o_j - n_j . p` (Proposition 2's slacks)
+    and `rho_k(x) = o_k - n_k . x`, for every x:
+    `(p - x) . n_e = s_e + rho_e(x)` and `(p - x) . (n_e - n_j) = s_e + s_j +
+    rho_e(x) - rho_j(x)`. On the exit face's region `min rho_e = 0` (the exit
+    face lies in it), so "thm1-exit"'s margin is exactly `s_e`; on face j's region
+    `rho_j <= rho_e`, so "thm1-bisector"'s margin is at least `s_e + s_j` (equal
+    when the region meets the bisector of j and e). Used in d > 2, where clipping
+    the regions (an LP and a halfspace intersection each) dominates the cost;
+    returns False (compute the regions) when a slack is negative.
+    """
+    s_e = float(N[e] @ p - Bo[e])
+    s_side = {int(j): float(Bo[j] - N[j] @ p) for j in faces if j != e}
+    if s_e < -col.tol or any(v < -col.tol for v in s_side.values()):
+        return False
+    s_e = max(s_e, 0.0)
+    col.add("thm1-exit", s_e / d_c, c, e, "", closed=True)
+    for j, s_j in s_side.items():
+        col.add("thm1-bisector", (s_e + max(s_j, 0.0)) / d_c, c, j, "", closed=True)
+    return True
 
 
 def _check_constant(col: _Collector, c, e, u, N, faces, Bo, cell_vertices):
@@ -414,7 +446,7 @@ def certify(field: Field) -> Certificate:
                     continue
                 u = _unit(v)
                 col.add("goal-inward", -u @ N[c, j], c, j,
-                        f"goal cell {c}, face {j}: face vector {_fmt(v)} does not point into the "
+                        lambda: f"goal cell {c}, face {j}: face vector {_fmt(v)} does not point into the "
                         f"goal cell (cosine with the inward normal {-u @ N[c, j]:.4g}); "
                         f"make V . n < 0 for the outward normal {_fmt(N[c, j])}" + share_note(c, j))
                 fv = face_verts(c, j)
@@ -422,7 +454,7 @@ def certify(field: Field) -> Certificate:
                     cone = _unit(goal - fv) @ u
                     k = int(np.argmin(cone))
                     col.add("goal-cone", cone[k], c, j,
-                            f"goal cell {c}, face {j}: face vector {_fmt(v)} does not point towards "
+                            lambda: f"goal cell {c}, face {j}: face vector {_fmt(v)} does not point towards "
                             f"the goal everywhere on the face's cone (V . (x_g - y) = {cone[k]:.4g} "
                             f"at the face vertex {_fmt(fv[k])})" + share_note(c, j))
             continue
@@ -462,21 +494,23 @@ def certify(field: Field) -> Certificate:
             u = _unit(v)
             if j == e:
                 col.add("def3-exit", u @ ne, c, j,
-                        f"cell {c}: the face vector {_fmt(v)} of its exit face {e} does not point "
+                        lambda: f"cell {c}: the face vector {_fmt(v)} of its exit face {e} does not point "
                         f"out of the cell (V . n_e = {u @ ne:.4g} <= 0)" + share_note(c, j))
                 continue
             col.add("def3-inward", -u @ N[c, j], c, j,
-                    f"cell {c}, face {j}: face vector {_fmt(v)} does not point into the cell "
+                    lambda: f"cell {c}, face {j}: face vector {_fmt(v)} does not point into the cell "
                     f"(V . n = {u @ N[c, j]:.4g} >= 0 for the outward normal {_fmt(N[c, j])})"
                     + share_note(c, j))
             nfe = _unit(ne - N[c, j])
             col.add("def3-bisector", u @ nfe, c, j,
-                    f"cell {c}, face {j}: face vector {_fmt(v)} points away from the exit face "
+                    lambda: f"cell {c}, face {j}: face vector {_fmt(v)} points away from the exit face "
                     f"{e} across their bisecting hyperplane (V . n_fe = {u @ nfe:.4g} <= 0, "
                     f"n_fe = {_fmt(nfe)})" + share_note(c, j))
         # Theorem 1's hypotheses at the vertices of each region of influence
         cv = verts(c)
         if cv is None or constant:
+            continue
+        if cv.shape[1] > 2 and _thm1_from_prop2(col, c, e, p, N[c], Bo[c], faces, d_c):
             continue
         for j in faces:
             R = region_vertices(N[c, faces], Bo[c, faces], cv, int(np.flatnonzero(faces == j)[0]))

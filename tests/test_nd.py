@@ -286,6 +286,47 @@ def test_certify_3d():
     assert cert.ok, cert.summary() if hasattr(cert, "summary") else str(cert)
 
 
+def test_certify_3d_theorem1_identity_matches_exact_regions():
+    """In d > 2 certify takes Theorem 1's margins from Proposition 2's slacks; they
+    must equal (exit) or bound from below (bisector) the minima over the exact
+    regions of influence, and a broken attractor must still be reported."""
+    from jaxfield._certify import region_vertices
+
+    bounds, boxes = box_world(3)
+    cx = jf.decompose_boxes(bounds, boxes)
+    field = jf.build_field(cx, goal=roomy_goal(cx), cell_field="beyond-exit")
+    cert = jf.certify(field)
+    assert cert.ok and cert.margins["thm1-exit"] > 0
+    g, P = field.geometry, np.asarray(field.params.attractor, np.float64)
+    N, B = np.asarray(g.normals, np.float64), np.asarray(g.offsets, np.float64)
+    worst_exit, worst_bis = np.inf, np.inf
+    for c in np.flatnonzero(np.asarray(g.cell_kind) == 0):
+        faces = np.flatnonzero(np.asarray(g.face_mask[c]))
+        e, p = int(g.exit_face[c]), P[c]
+        V = np.asarray(cx.vertices[c], np.float64)
+        d_c = float(np.max(np.linalg.norm(V[:, None] - V[None], axis=-1)))
+        s_e = N[c, e] @ p - B[c, e]
+        for k, j in enumerate(faces):
+            R = region_vertices(N[c, faces], B[c, faces], V, k)
+            if j == e:
+                exact = np.min((p - R) @ N[c, e])
+                assert exact == pytest.approx(s_e, abs=1e-9)
+                worst_exit = min(worst_exit, exact / d_c)
+            else:
+                exact = np.min((p - R) @ (N[c, e] - N[c, j]))
+                assert s_e + (B[c, j] - N[c, j] @ p) <= exact + 1e-9
+                worst_bis = min(worst_bis, exact / d_c)
+    assert cert.margins["thm1-exit"] == pytest.approx(worst_exit, abs=1e-9)
+    assert cert.margins["thm1-bisector"] <= worst_bis + 1e-9
+    # an attractor inside its cell: Proposition 2 fails, the exact regions are used
+    c = int(np.flatnonzero(np.asarray(g.cell_kind) == 0)[0])
+    bad = P.copy()
+    bad[c] = np.asarray(cx.vertices[c]).mean(0)
+    broken = jf.build_field(cx, goal=roomy_goal(cx), cell_field=bad.astype(np.float32))
+    conds = {(v.cell, v.condition) for v in jf.certify(broken).violations}
+    assert (c, "prop2-exit") in conds and (c, "thm1-exit") in conds
+
+
 # --------------------------------------------------------------- save / load
 def test_save_load_nd_roundtrip(tmp_path):
     bounds, boxes = box_world(3)
