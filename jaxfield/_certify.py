@@ -595,30 +595,73 @@ def _free_space(field: Field):
     return shapely.union_all(field.info.complex.polygons())
 
 
+def _face_points(cx, c, j, k):
+    """k points of face j of cell c: on the segment in 2-D, else the centroid and
+    midpoints between it and the face's vertices (all on the face: it is convex)."""
+    fv = np.asarray(cx.face_vertices[c][j], dtype=np.float64)
+    if fv.shape[1] == 2:
+        t = np.linspace(0.1, 0.9, k)
+        return (1 - t)[:, None] * fv[0] + t[:, None] * fv[-1]
+    m = fv.mean(0)
+    pts = [m] + [0.5 * (m + v) for v in fv[: k - 1]]
+    return np.asarray(pts)
+
+
 def check_field(field: Field, n: int = 500, *, seed: int = 0, starts=None, dt: float = 0.02,
-                steps: int = 4000, face_points: int = 5) -> FieldCheck:
-    """Sampling checks (2-D): roll out from `n` random starts in the free space (or
-    the given `starts`) and report success, collisions (shapely, exact geometry),
-    clearance, turning rate and continuity defects across crossed faces.
+                steps: int = 4000, face_points: int = 5, is_free=None) -> FieldCheck:
+    """Sampling checks: roll out from `n` random starts in the free space (or
+    the given `starts`) and report success, collisions, clearance, turning rate
+    and continuity defects across the crossed faces.
 
-    Host-side driver around the jitted `rollout` and `evaluate`.
+    Collisions: in 2-D by shapely against the environment's free space (exact
+    geometry: every saved point and every segment between saved points). In
+    d > 2 by `is_free(points (M, d)) -> (M,) bool` when given (the user's exact
+    checker), else by the complex itself (exact for box worlds and
+    arrangements: a point is free iff some cell holds it); every saved point and
+    every chord midpoint is tested (cell membership by exact face tests of the
+    bucket grid's candidate cells). `min_clearance` is exact in 2-D (distance to
+    the free space's boundary); in d > 2 it is NaN (no exact distance to a
+    polytope union is computed). Host-side driver around the jitted `rollout`
+    and `evaluate`.
     """
-    import shapely
-
     from ._field import evaluate
     from ._rollout import rollout
 
-    if field.dim != 2:
-        raise ValueError(f"check_field needs a 2-D field, this one is {field.dim}-D")
-    free = _free_space(field)
-    shapely.prepare(free)
-    if starts is None:
-        rng = np.random.default_rng(seed)
+    d = field.dim
+    cx = field.info.complex
+    rng = np.random.default_rng(seed)
+    if d == 2:
+        import shapely
+
+        free = _free_space(field)
+        shapely.prepare(free)
+
+        def free_points(q):
+            return shapely.intersects_xy(free, q[:, 0], q[:, 1])
         lo, hi = np.asarray(shapely.bounds(free)).reshape(2, 2)
+    else:
+        if cx is None:
+            raise ValueError("check_field needs the field's cell complex (field.info.complex)")
+
+        from ._field import locate
+
+        def in_cells(q):  # exact slack tests of the grid's candidate cells
+            return np.asarray(locate(field, q.astype(field.dtype)))
+
+        def free_points(q):
+            if is_free is not None:
+                return np.asarray(is_free(q), bool)
+            return in_cells(q) >= 0
+        lo, hi = cx.bounds
+    if starts is None:
         pts = []
         while sum(len(p) for p in pts) < n:
-            q = lo + (hi - lo) * rng.random((4 * n, 2))
-            pts.append(q[shapely.contains_xy(free, q[:, 0], q[:, 1])])
+            q = lo + (hi - lo) * rng.random((4 * n, d))
+            keep = free_points(q)
+            if d > 2:  # starts must lie in a cell connected to the goal
+                c = in_cells(q)
+                keep &= (c >= 0) & field.info.plan.reachable[np.maximum(c, 0)]
+            pts.append(q[keep])
         starts = np.concatenate(pts)[:n]
     starts = np.asarray(starts, dtype=np.float64)
     r = rollout(field, starts, dt=dt, steps=steps)
@@ -626,12 +669,17 @@ def check_field(field: Field, n: int = 500, *, seed: int = 0, starts=None, dt: f
     reached = np.asarray(r.reached)
     finite = np.all(np.isfinite(P), axis=(1, 2))
     Pf = np.where(np.isfinite(P), P, 0.0)
-    inside = shapely.intersects_xy(free, Pf[..., 0], Pf[..., 1]).all(axis=1)
-    lines = shapely.linestrings(Pf)
-    covered = shapely.covered_by(lines, free)
+    flat = Pf[finite].reshape(-1, d)
+    inside = free_points(Pf.reshape(-1, d)).reshape(P.shape[:2]).all(axis=1)
+    if d == 2:
+        covered = shapely.covered_by(shapely.linestrings(Pf), free)
+        clearance = (float(np.min(shapely.distance(free.boundary, shapely.points(flat))))
+                     if len(flat) else np.nan)
+    else:
+        mid = 0.5 * (Pf[:, 1:] + Pf[:, :-1])
+        covered = free_points(mid.reshape(-1, d)).reshape(mid.shape[:2]).all(axis=1)
+        clearance = np.nan
     collisions = int(np.sum(~(finite & inside & covered)))
-    flat = Pf[finite].reshape(-1, 2)
-    clearance = float(np.min(shapely.distance(free.boundary, shapely.points(flat)))) if len(flat) else np.nan
     # turning rate from consecutive steps, away from the goal's decay ball
     V = np.diff(Pf, axis=1) / dt
     speed = np.linalg.norm(V, axis=-1)
@@ -640,14 +688,13 @@ def check_field(field: Field, n: int = 500, *, seed: int = 0, starts=None, dt: f
     cosang = np.einsum("ntd,ntd->nt", V[:, :-1], V[:, 1:]) / np.maximum(speed[:, :-1] * speed[:, 1:], 1e-300)
     rate = np.arccos(np.clip(cosang, -1, 1))[use] / dt
     # continuity across the crossed faces
-    cx, plan = field.info.complex, field.info.plan
+    plan = field.info.plan
     c = np.flatnonzero(plan.exit_face >= 0)
     defect = 0.0
     if len(c):
-        fv = [np.asarray(cx.face_vertices[k][plan.exit_face[k]]) for k in c]
-        t = np.linspace(0.1, 0.9, face_points)
-        pts = np.concatenate([(1 - t)[:, None] * a[0] + t[:, None] * a[-1] for a in fv])
-        ca = np.repeat(c, face_points)
+        parts = [_face_points(cx, k, plan.exit_face[k], face_points) for k in c]
+        pts = np.concatenate(parts)
+        ca = np.repeat(c, [len(p) for p in parts])
         cb = plan.successor[ca]
         va = np.asarray(evaluate(field, pts, cells=ca))
         vb = np.asarray(evaluate(field, pts, cells=cb))

@@ -21,7 +21,7 @@ import time
 import warnings
 
 import numpy as np
-import jax.numpy as jnp
+import jax
 
 from ._complex import CellComplex
 from ._errors import JaxfieldError, UnreachableCellsWarning
@@ -80,11 +80,13 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     slot[fc, fl] = face_slot
     kind = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
     kind[plan.goal_cell] = CELL_GOAL
-    i32 = lambda a: jnp.asarray(a, dtype=jnp.int32)  # noqa: E731
-    geom = dataclasses.replace(geom, neighbor=i32(neighbor), face_slot=i32(slot),
-                               exit_face=i32(plan.exit_face), cell_kind=i32(kind))
-    params = dataclasses.replace(field.params, face_vectors=jnp.asarray(vectors, dtype),
-                                 attractor=jnp.asarray(default_attractors(cx, plan), dtype))
+    # cast on the host, then one batched transfer: `jnp.asarray(a, dtype)` would run
+    # a convert_element_type primitive per array (most of with_faces' time on small maps)
+    host = [np.asarray(a, np.int32) for a in (neighbor, slot, plan.exit_face, kind)]
+    host += [np.asarray(vectors, dtype), np.asarray(default_attractors(cx, plan), dtype)]
+    nb_, slot_, ex_, kind_, fv_, att_ = jax.device_put(host)
+    geom = dataclasses.replace(geom, neighbor=nb_, face_slot=slot_, exit_face=ex_, cell_kind=kind_)
+    params = dataclasses.replace(field.params, face_vectors=fv_, attractor=att_)
     options = dict(info.options)
     options.update(extra_options)
     new = Field(geometry=geom, params=params,

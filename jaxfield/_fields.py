@@ -229,7 +229,10 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     record the choice in `field.info.options`, and with `strict` certify it (host side)."""
     import dataclasses
 
-    import jax.numpy as jnp
+    import jax
+
+    def dev(a, dt):  # host cast + transfer (cheaper than jnp.asarray(a, dt) on small maps)
+        return jax.device_put(np.asarray(a, dt))
 
     cx, plan = field.info.complex, field.info.plan
     opts = dict(DEFAULT_OPTIONS)
@@ -242,10 +245,10 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     if isinstance(face_field, str):
         if face_field != "normal":
             fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
-            params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
+            params = dataclasses.replace(params, face_vectors=dev(fv, dtype))
     else:
         fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
-        params = dataclasses.replace(params, face_vectors=jnp.asarray(fv, dtype))
+        params = dataclasses.replace(params, face_vectors=dev(fv, dtype))
     geom = field.geometry
     kind = np.asarray(geom.cell_kind)
     kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
@@ -253,11 +256,11 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         if cell_field != "exit-centroid":
             att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
                                     depth=opts["depth"], return_constant=True)
-            params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
+            params = dataclasses.replace(params, attractor=dev(att, dtype))
             kind = np.where(const, CELL_CONSTANT, kind)
     else:
         att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
-        params = dataclasses.replace(params, attractor=jnp.asarray(att, dtype))
+        params = dataclasses.replace(params, attractor=dev(att, dtype))
     options = dict(field.info.options)
     options.update(
         face_field=face_field if isinstance(face_field, str) else "custom",
@@ -265,7 +268,7 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         field_options=opts,
     )
     info = dataclasses.replace(field.info, options=options)
-    geom = dataclasses.replace(geom, cell_kind=jnp.asarray(kind, dtype=jnp.int32))
+    geom = dataclasses.replace(geom, cell_kind=dev(kind, np.int32))
     out = dataclasses.replace(field, geometry=geom, params=params, info=info)
     if strict:
         from ._certify import CertificationError, certify

@@ -267,6 +267,28 @@ def test_field_converges_without_collision(world):
     assert free((0.5 * (P[:, 1:] + P[:, :-1])).reshape(-1, d)).all()
 
 
+def test_check_field_nd(world):
+    """check_field in any d: the complex's own cells or the user's exact checker."""
+    d, bounds, boxes, cx, field = world
+    free = box_free(boxes, bounds)
+    kw = dict(n=40, seed=4, dt=0.01, steps=1500)
+    chk = jf.check_field(field, **kw)
+    assert chk.success_rate == 1.0 and chk.collisions == 0 and chk.continuity_defect < 1e-4
+    assert chk.max_turning_rate > 0
+    if d > 2:
+        assert np.isnan(chk.min_clearance)
+        assert jf.check_field(field, is_free=free, **kw).collisions == 0
+        # a checker that calls the goal's neighbourhood blocked: every trajectory collides
+        g, r = np.asarray(field.goal), 2 * float(field.geometry.goal_radius)
+        blocked = lambda q: free(q) & (np.linalg.norm(q - g, axis=1) > r)  # noqa: E731
+        starts = sample(free, bounds, 40, 4)
+        starts = starts[np.linalg.norm(starts - g, axis=1) > r]
+        chk = jf.check_field(field, starts=starts, is_free=blocked, dt=0.01, steps=1500)
+        assert chk.collisions == len(starts)
+    else:
+        assert chk.min_clearance > 0
+
+
 def test_locate_matches_exact_cells(world):
     d, bounds, boxes, cx, field = world
     p = sample(box_free(boxes, bounds), bounds, 3000, 4)
