@@ -9,8 +9,10 @@ Prints ONE JSON object to stdout (progress lines go to stderr):
   >= 10,000 cells plus "convex" (the default): `evaluate` with known cells,
   `evaluate` with point location, `locate` alone, and **the floor**: a jitted,
   vmapped function that only gathers each point's face hyperplanes and returns
-  the min of the affine distances. `ratio_full_to_floor` is
-  time(evaluate with known cells) / time(floor), measured in the same run, which
+  the min of the affine distances, evaluated in cache-sized blocks of rows like
+  the kernel (`floor`; `floor_one_vmap` is the same floor as one vmap over all
+  points, ~3x slower, the reference of runs before blocking). `ratio_full_to_floor`
+  is time(evaluate with known cells) / time(floor), measured in the same run, which
   holds on a noisy machine where absolute times do not;
 * the same known-cell evaluation and floor in float64 (`jax.enable_x64(True)`,
   a field built inside the context);
@@ -57,6 +59,8 @@ TARGETS = dict(
     ratio_full_to_floor=1.5,  # evaluate(known cells) / floor <= 1.5
     located_points_per_s=3e6,  # >= 3 M points/s with point location over >= 10,000 cells
 )
+# issue 4 raises three of them
+TARGETS_4 = dict(known_cells_points_per_s=15e6, ratio_full_to_floor=1.3, located_points_per_s=5e6)
 
 
 def log(*a):
@@ -147,7 +151,18 @@ def _floor_one(normals, offsets, x, c):
 
 @jax.jit
 def floor_kernel(normals, offsets, points, cells):
+    """The floor as one vmap over all points (the form the kernel had before
+    `row_map`; kept as the reference of earlier runs)."""
     return jax.vmap(_floor_one, in_axes=(None, None, 0, 0))(normals, offsets, points, cells)
+
+
+@jax.jit
+def floor_blocked(normals, offsets, points, cells):
+    """The floor evaluated like the kernel, in cache-sized blocks of rows
+    (`jaxfield._compact.row_map`): the strongest floor, the one ratios use."""
+    from jaxfield._compact import row_map
+
+    return row_map(lambda x, c: _floor_one(normals, offsets, x, c), points, cells)
 
 
 def throughput(field, points, cells, repeats: int, *, full: bool = True) -> dict:
@@ -157,7 +172,8 @@ def throughput(field, points, cells, repeats: int, *, full: bool = True) -> dict
     g = field.geometry
     fns = {
         "evaluate_known_cells": lambda: jf.evaluate(field, points, cells=cells),
-        "floor": lambda: floor_kernel(g.normals, g.offsets, points, cells),
+        "floor": lambda: floor_blocked(g.normals, g.offsets, points, cells),
+        "floor_one_vmap": lambda: floor_kernel(g.normals, g.offsets, points, cells),
     }
     if full:
         fns["evaluate_with_location"] = lambda: jf.evaluate(field, points)
@@ -174,6 +190,9 @@ def throughput(field, points, cells, repeats: int, *, full: bool = True) -> dict
         out["evaluate_known_cells"]["median_s"] / out["floor"]["median_s"]
     )
     out["ratio_full_to_floor_min"] = out["evaluate_known_cells"]["min_s"] / out["floor"]["min_s"]
+    out["ratio_full_to_floor_one_vmap"] = (
+        out["evaluate_known_cells"]["median_s"] / out["floor_one_vmap"]["median_s"]
+    )
     if full:
         out["ratio_located_to_known"] = (
             out["evaluate_with_location"]["median_s"] / out["evaluate_known_cells"]["median_s"]
@@ -371,6 +390,16 @@ def main(argv=None):
                 and te["n_cells"] >= 10_000
             ),
         ),
+    )
+    kn = te["evaluate_known_cells"]["points_per_s_median"]
+    lo = te["evaluate_with_location"]["points_per_s_median"]
+    result["targets_issue4"] = dict(
+        known_cells_ge_15M_points_per_s=dict(measured=kn, passed=bool(kn >= TARGETS_4["known_cells_points_per_s"])),
+        ratio_full_to_floor_le_1_3=dict(measured=te["ratio_full_to_floor"],
+                                        measured_vs_one_vmap_floor=te["ratio_full_to_floor_one_vmap"],
+                                        passed=bool(te["ratio_full_to_floor"] <= TARGETS_4["ratio_full_to_floor"])),
+        located_ge_5M_points_per_s=dict(measured=lo, cells=te["n_cells"],
+                                        passed=bool(lo >= TARGETS_4["located_points_per_s"] and te["n_cells"] >= 10_000)),
     )
     result["targets"]["all_passed"] = bool(
         all(v["passed"] for k, v in result["targets"].items() if isinstance(v, dict) and "passed" in v)

@@ -8,8 +8,10 @@ Per map (maze, clutter of 400 obstacles, floor plan, U-trap, spiral; `--maps`),
 with Q start-goal queries (`--queries`, default 128; the goal is the map's goal,
 the starts uniform in the free space):
 
-* **jaxfield**: build time, rollout compile time, steady rollout time of all Q
-  queries, amortised per-query time = (build + rollout) / Q, success, collisions
+* **jaxfield**: build time (median of 3 rebuilds; the first build in the
+  process is reported apart), rollout compile time, steady rollout time of all Q
+  queries, amortised per-query time = (build + rollout) / Q, evaluation
+  throughput with location at uniform points of the map's box, success, collisions
   (shapely on every segment), path length / exact shortest path;
 * **OMPL** RRTConnect + path simplification, and RRT* (asymptotically optimal,
   fixed `--rrtstar-time`), per-query solve time (median), success, collisions of
@@ -25,6 +27,9 @@ the starts uniform in the free space):
 On the 10,000-vertex grid map of `bench_evaluate.py` ("triangles", >= 10^4
 cells): `jaxfield.locate` vs a shapely `STRtree` query of the cell polygons, and
 `evaluate` with known cells vs the floor, on 10^6 points.
+
+The issue's targets are judged from this run alone (`targets` in the JSON, and
+a second table in the Markdown).
 
     pip install -e .[bench]                        # ompl, scikit-fmm
     python experiments/bench_peers.py > peers.json
@@ -52,7 +57,7 @@ import jax  # noqa: E402
 
 import jaxfield as jf  # noqa: E402
 import maps as test_maps  # noqa: E402
-from bench_evaluate import floor_kernel, grid_map, timed  # noqa: E402
+from bench_evaluate import floor_blocked, floor_kernel, grid_map, timed  # noqa: E402
 
 MAPS = {
     "maze": lambda: test_maps.maze(0),
@@ -134,7 +139,20 @@ def path_stats(free, paths, goal, tol, sp_lengths):
 def run_jaxfield(env, starts, sp, args):
     t0 = time.perf_counter()
     field = jf.build_field(env)
-    build = time.perf_counter() - t0
+    build_first = time.perf_counter() - t0
+    # the first build in a process also pays one-time JAX start-up (device and
+    # transfer set-up, traced helpers); the rebuilds are what a user pays per map
+    walls = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        field = jf.build_field(env)
+        jax.block_until_ready(field.params.attractor)
+        walls.append(time.perf_counter() - t0)
+    build = float(np.median(walls))
+    rng = np.random.default_rng(3)
+    lo, hi = env.bounds
+    pts = jax.numpy.asarray(lo + (hi - lo) * rng.random((args.points, 2)), jax.numpy.float32)
+    ev = timed(lambda: jf.evaluate(field, pts), 3)
     kw = dict(dt=0.02, steps=args.steps, save_every=1)
     t0 = time.perf_counter()
     r = jf.rollout(field, starts, **kw)
@@ -147,8 +165,10 @@ def run_jaxfield(env, starts, sp, args):
     tol = 0.25 * float(field.geometry.goal_radius) * (1 + 1e-5)
     st = path_stats(env.free, list(np.asarray(r.positions, np.float64)), env.goal, tol, sp)
     q = len(starts)
-    return dict(n_cells=int(field.n_cells), build_s=build, rollout_compile_s=max(0, first - steady),
-                rollout_all_queries_s=steady, per_query_amortised_s=(build + steady) / q, **st)
+    return dict(n_cells=int(field.n_cells), build_s=build, build_first_in_process_s=build_first,
+                rollout_compile_s=max(0, first - steady),
+                rollout_all_queries_s=steady, per_query_amortised_s=(build + steady) / q,
+                eval_points_per_s=args.points / ev["median_s"], eval_compile_s=ev["compile_s"], **st)
 
 
 def run_ompl(env, starts, sp, planner, time_limit, simplify, tol):
@@ -260,7 +280,8 @@ def location_and_floor(args):
     loc = timed(lambda: jf.locate(field, pts), 3)
     ev = timed(lambda: jf.evaluate(field, pts), 3)
     kn = timed(lambda: jf.evaluate(field, pts, cells=cells), 3)
-    fl = timed(lambda: floor_kernel(field.geometry.normals, field.geometry.offsets, pts, cells), 3)
+    fl = timed(lambda: floor_blocked(field.geometry.normals, field.geometry.offsets, pts, cells), 3)
+    fl1 = timed(lambda: floor_kernel(field.geometry.normals, field.geometry.offsets, pts, cells), 3)
     n = args.points
     return dict(map="grid_map(10000) triangles", n_cells=int(field.n_cells), n_points=n,
                 shapely_strtree_points_per_s=n / shp,
@@ -270,6 +291,8 @@ def location_and_floor(args):
                 located_evaluate_speedup_over_shapely_locate_only=shp / ev["median_s"],
                 known_cells_points_per_s=n / kn["median_s"], floor_points_per_s=n / fl["median_s"],
                 ratio_known_to_floor=kn["median_s"] / fl["median_s"],
+                floor_one_vmap_points_per_s=n / fl1["median_s"],
+                ratio_known_to_floor_one_vmap=kn["median_s"] / fl1["median_s"],
                 compile_s=dict(locate=loc["compile_s"], evaluate=ev["compile_s"]))
 
 
@@ -281,7 +304,8 @@ def table(res) -> str:
         j = m["jaxfield"]
         rows.append(f"| {name} | jaxfield ({j['n_cells']} cells) | {f(j['build_s'])} s "
                     f"(+ compile {f(j['rollout_compile_s'], 2)} s) | {f(j['per_query_amortised_s'])} s "
-                    f"amortised | {j['success_rate']:.2f} | {j['collision_rate']:.2f} | "
+                    f"amortised; {f(j['eval_points_per_s'] / 1e6)} Mpt/s eval | "
+                    f"{j['success_rate']:.2f} | {j['collision_rate']:.2f} | "
                     f"{f(j['length_ratio_median'])} |")
         for o in m.get("ompl", []):
             rows.append(f"| {name} | OMPL {o['planner']}{' + simplify' if o['simplify'] else ''} | - "
@@ -300,7 +324,48 @@ def table(res) -> str:
                  f"({loc['locate_speedup_over_shapely']:.1f}x), locate + evaluate "
                  f"{loc['jaxfield_locate_plus_evaluate_points_per_s'] / 1e6:.2f} M/s; known cells "
                  f"{loc['known_cells_points_per_s'] / 1e6:.2f} M/s vs floor "
-                 f"{loc['floor_points_per_s'] / 1e6:.2f} M/s (ratio {loc['ratio_known_to_floor']:.2f})."]
+                 f"{loc['floor_points_per_s'] / 1e6:.2f} M/s (ratio {loc['ratio_known_to_floor']:.2f}; "
+                 f"{loc['ratio_known_to_floor_one_vmap']:.2f} against the floor as one vmap, "
+                 f"{loc['floor_one_vmap_points_per_s'] / 1e6:.2f} M/s)."]
+    return "\n".join(rows) + "\n"
+
+
+def targets(res) -> dict:
+    """Issue 4's targets, each as measured / wanted / met, from this run only."""
+    out = {}
+    for name, m in res["maps"].items():
+        j, t = m["jaxfield"], {}
+        rrt = [o for o in m.get("ompl", []) if o["planner"] == "RRTConnect"]
+        if rrt:
+            t["per_query_below_rrtconnect"] = (j["per_query_amortised_s"], rrt[0]["solve_median_s"],
+                                               j["per_query_amortised_s"] < rrt[0]["solve_median_s"])
+        t["success_100pct"] = (j["success_rate"], 1.0, j["success_rate"] == 1.0)
+        t["no_collision"] = (j["collision_rate"], 0.0, j["collision_rate"] == 0.0)
+        fine = [s for s in m.get("fmm", []) if s["h"] == 0.02]
+        if fine:
+            s = fine[0]
+            t["eval_ge_fmm_h002"] = (j["eval_points_per_s"], s["eval_points_per_s"],
+                                     j["eval_points_per_s"] >= s["eval_points_per_s"])
+            t["build_5x_faster_than_fmm_h002"] = (j["build_s"], s["precompute_s"] / 5,
+                                                  j["build_s"] * 5 <= s["precompute_s"])
+        out[name] = t
+    loc = res.get("location")
+    if loc:
+        out["location"] = {
+            "known_cells_ge_15M": (loc["known_cells_points_per_s"], 15e6, loc["known_cells_points_per_s"] >= 15e6),
+            "known_to_floor_le_1.3": (loc["ratio_known_to_floor"], 1.3, loc["ratio_known_to_floor"] <= 1.3),
+            "locate_plus_eval_ge_5M": (loc["jaxfield_locate_plus_evaluate_points_per_s"], 5e6,
+                                       loc["jaxfield_locate_plus_evaluate_points_per_s"] >= 5e6),
+            "locate_10x_shapely": (loc["locate_speedup_over_shapely"], 10.0, loc["locate_speedup_over_shapely"] >= 10),
+        }
+    return out
+
+
+def targets_table(t) -> str:
+    rows = ["| where | target | measured | wanted | met |", "|---|---|---|---|---|"]
+    for where, d in t.items():
+        for k, (got, want, ok) in d.items():
+            rows.append(f"| {where} | {k} | {got:.4g} | {want:.4g} | {'yes' if ok else '**no**'} |")
     return "\n".join(rows) + "\n"
 
 
@@ -343,7 +408,8 @@ def main(argv=None):
     if not args.no_location:
         res["location"] = location_and_floor(args)
         log(f"location {res['location']}")
-    md = table(res)
+    res["targets"] = targets(res)
+    md = table(res) + "\n" + targets_table(res["targets"])
     with open(args.table, "w") as fh:
         fh.write(f"`{res['command']}`\n\n" + md)
     json.dump(res, sys.stdout, indent=2, default=float)

@@ -12,7 +12,34 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["on_subset", "on_subset_once", "subset_size"]
+__all__ = ["on_subset", "on_subset_once", "subset_size", "row_map", "ROW_BLOCK"]
+
+#: rows per block of `row_map` (measured on a 2-core CPU: 256-512 is the sweet spot)
+ROW_BLOCK = 512
+
+
+def row_map(fn, *rows, block=None):
+    """`jax.vmap(fn)(*rows)` evaluated in blocks of `block` rows (`lax.map`).
+
+    A vmapped per-point kernel compiles on CPU into a chain of loop fusions, each
+    writing an intermediate array of the batch's length (argmin, products and
+    sums do not fuse with their producers): for 10^6 points that is memory
+    traffic, not arithmetic. Blocks of a few hundred rows keep every intermediate
+    in cache, which makes the evaluation kernel ~1.4x faster and the gather floor
+    ~3x faster (`experiments/bench_evaluate.py`). Results equal the plain vmap to
+    rounding (fused multiply-adds may differ). Batches of at most `2 * block`
+    rows are plain vmaps; otherwise the last block is padded by repeating the
+    last row. Differentiable (a `lax.map` is a scan).
+    """
+    b = ROW_BLOCK if block is None else int(block)
+    n = rows[0].shape[0]
+    if n <= 2 * b:
+        return jax.vmap(fn)(*rows)
+    m = -(-n // b) * b
+    idx = jnp.minimum(jnp.arange(m), n - 1)
+    blocks = tuple((r if m == n else r[idx]).reshape((m // b, b) + r.shape[1:]) for r in rows)
+    out = jax.lax.map(lambda a: jax.vmap(fn)(*a), blocks)
+    return jax.tree_util.tree_map(lambda o: o.reshape((m,) + o.shape[2:])[:n], out)
 
 
 def subset_size(n: int) -> int:

@@ -14,6 +14,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
+from ._compact import row_map
 from ._complex import CellComplex
 from ._errors import GoalError, PlanError, UnreachableCellsWarning
 from ._kernel import vector_at
@@ -151,9 +152,8 @@ def _locate_body(field: Field, points):
 
 
 def _evaluate_cells_body(field: Field, points, cells):
-    return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(
-        field.geometry, field.params, points, cells
-    )
+    g, prm = field.geometry, field.params
+    return row_map(lambda x, c: vector_at(g, prm, x, c), points, cells)
 
 
 def _evaluate_body(field: Field, points):

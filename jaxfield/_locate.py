@@ -16,7 +16,7 @@ import numpy as np
 import jax
 import jax.numpy as jnp
 
-from ._compact import on_subset
+from ._compact import on_subset, row_map
 from ._complex import CellComplex
 from ._types import FieldGeometry
 
@@ -135,15 +135,18 @@ def locate_points(geom: FieldGeometry, points):
     chunks (a `while_loop` over chunks; typically one). Same answers as
     `vmap(locate_point)` except that on a face shared by a primary and an
     overflow candidate the primary one wins."""
-    rows = jax.vmap(_bucket_row, in_axes=(None, 0))(geom, points)
-    found = jax.vmap(best_of, in_axes=(None, 0, 0))(geom, points, geom.grid_cells[rows])
+    def primary(x):
+        r = _bucket_row(geom, x)
+        return r, best_of(geom, x, geom.grid_cells[r])
+
+    rows, found = row_map(primary, points)
     k1 = geom.grid_overflow.shape[1]
     if k1 == 0:
         return found
     miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
 
     def overflow(p, r):
-        return (jax.vmap(best_of, in_axes=(None, 0, 0))(geom, p, geom.grid_overflow[r]),)
+        return (row_map(lambda x, rr: best_of(geom, x, geom.grid_overflow[rr]), p, r),)
 
     n = points.shape[0]
     (found,) = on_subset(miss, overflow, (points, rows), (found,), size=max(64, n // 16))

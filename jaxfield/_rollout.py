@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
 from ._kernel import slack_at, vector_at
-from ._compact import on_subset, on_subset_once
+from ._compact import on_subset, on_subset_once, row_map
 from ._locate import locate_points, walk_point
 from ._types import Field
 
@@ -84,7 +84,7 @@ def _track(geom, points, cells, compact=True):
 
 
 def _velocity(geom, params, points, cells):
-    return jax.vmap(vector_at, in_axes=(None, None, 0, 0))(geom, params, points, cells)
+    return row_map(lambda x, c: vector_at(geom, params, x, c), points, cells)
 
 
 def _rk4(geom, params, x, c, dt, compact=True):
