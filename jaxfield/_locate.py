@@ -13,7 +13,6 @@ Points on shared faces and vertices therefore get a deterministic cell.
 from __future__ import annotations
 
 import numpy as np
-import jax
 import jax.numpy as jnp
 
 from ._compact import on_subset, row_map

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import jax.numpy as jnp
+import jax
 
 from ._complex import CellComplex
 from ._locate import build_grid
@@ -120,12 +120,14 @@ def pack(
     scale = float(np.max(np.abs(bounds))) or 1.0
     tol = 64 * float(np.finfo(dtype).eps) * scale
 
-    f = lambda a: jnp.asarray(a, dtype=dtype)  # noqa: E731
-    i = lambda a: jnp.asarray(a, dtype=jnp.int32)  # noqa: E731
+    # cast on the host, then transfer: `jnp.asarray(a, dtype)` compiles a
+    # convert_element_type for every new shape (~10 ms each, most of a first build)
+    f = lambda a: jax.device_put(np.asarray(a, dtype=dtype))  # noqa: E731
+    i = lambda a: jax.device_put(np.asarray(a, dtype=np.int32))  # noqa: E731
     geom = FieldGeometry(
         normals=f(normals),
         offsets=f(offsets),
-        face_mask=jnp.asarray(mask),
+        face_mask=jax.device_put(np.asarray(mask, dtype=bool)),
         face_weight=f(weight),
         neighbor=i(neighbor),
         face_slot=i(slot),
