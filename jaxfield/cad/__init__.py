@@ -11,7 +11,11 @@ v = jf.evaluate(field, points)          # (N, 2) unit vectors, NaN in obstacles
 r = jf.rollout(field, starts, dt=0.02, steps=2000)
 ```
 
-Free space is the open box minus the closed obstacles `{p(x, y) <= 0}`.
+Free space is the open box minus the closed obstacles `{p(x, y) <= 0}`. With a box
+of three intervals and obstacles in x, y, z (degree <= 2 in z with a constant
+leading coefficient in z: spheres, ellipsoids, cylinders along x, y or z) the same
+`decompose` / `build_field` build the 3-D decomposition (`CAD3`) and field
+(`CADField3`).
 `decompose` is host-side exact algebra (sympy, the `cad` extra); `build_field`
 plans and packs; the field is a pytree evaluated by jitted, vmapped kernels.
 See `docs/cad.md`. The submodules load on first use, so `import jaxfield` does
@@ -35,6 +39,7 @@ _LAZY = {
     "SectionTable": "._sections", "section_value": "._sections",
     "plot": "._plot",
     "check_field": "._check",
+    "CAD3": "._decompose3", "CADField3": "._field3",
 }
 
 __all__ = ["CADError", "CADGoalError", "CADInputError", *_LAZY]

@@ -31,6 +31,10 @@ def check_field(field, *, samples_per_face: int = 16, offset: float = 1e-3) -> d
     from ._sections import section_value
     import jaxfield as jf
 
+    if getattr(field, "dim", 2) != 2:
+        from ._errors import CADError
+        raise CADError("check_field implements the 2-D checks only; for a 3-D CADField3 "
+                       "see tests/test_cad3.py (sampled checks) and docs/cad.md")
     cad = field.info["cad"]
     succ, exits = field.info["successor"], field.info["exit_face"]
     g = field.info["goal_cell"]

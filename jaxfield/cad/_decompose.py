@@ -224,11 +224,18 @@ def decompose(obstacles, box) -> CAD:
             taken as the exact decimals they print as).
         box: `((xmin, xmax), (ymin, ymax))`.
 
+    With a 3-interval box `((xmin, xmax), (ymin, ymax), (zmin, zmax))` and
+    expressions in x, y, z this is the 3-D constructor (`_decompose3.decompose3`,
+    returns a `CAD3`; obstacles of degree <= 2 in z, see `docs/cad.md`).
+
     Returns a `CAD` (host data). Not jitted; exact algebra in sympy (see
     `docs/cad.md`). Raises `CADInputError` naming the obstacle for non-polynomial,
     constant, non-squarefree (even-multiplicity factor), empty, zero-area or
     overflowing inputs.
     """
+    if isinstance(box, (tuple, list)) and len(box) == 3:
+        from ._decompose3 import decompose3
+        return decompose3(obstacles, box)
     t0 = time.perf_counter()
     box = _check_box(box)
     (x0, x1), (y0, y1) = box

@@ -33,7 +33,6 @@ Formulas (derived from the properties the paper states; the OCR is damaged):
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, field as dc_field
 
@@ -46,6 +45,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from .._kernel import bump, bump_parameter, goal_decay, unit
 from .._rollout import Rollout
+from .._compact import row_map
 from .._types import float_dtype
 from ._algebra import section_near
 from ._decompose import CAD, goal_cell
@@ -275,13 +275,24 @@ def _tri_solve(J, r):
 
 def vector_at(f: CADField, x, c):
     """The field at one point `x (d,)` of cell `c` (-1 = none): `(d,)`, NaN outside."""
-    d = x.shape[0]
     valid = (c >= 0) & (c < f.n_cells)
     c = jnp.where(valid, c, 0)
     cd = _cell_data(f, c)
-    kind = cd["kind"]
-    valid = valid & (kind >= 0)
+    valid = valid & (cd["kind"] >= 0)
     h, J = _rel(f, x, c, cd)
+    return blend(x, h, J, cd, cd["target"], valid, f.alpha, f.kappa, f.goal, f.goal_radius)
+
+
+def blend(x, h, J, cd, mid, valid, alpha, kappa, goal, goal_radius):
+    """Section V-C's field at one point from its relative heights `h (d,)`, their
+    lower-triangular Jacobian `J (d, d)` and the cell data `cd` (kind, exit level `e`
+    and `side`, `win`, `target (d,)`, `scale (d, 2)`, `window (d, 2)`,
+    `window_on (d, 2)`); `mid (d,)`: the centre of the window per level from which
+    the satisfaction functions are measured (the target in 2-D, where the window
+    bounds are constants; the window's midpoint at the point where they vary).
+    Shared by the 2-D and 3-D kernels (any d)."""
+    d = x.shape[0]
+    kind = cd["kind"]
     tgt = cd["target"]
     vc = unit(_tri_solve(J, tgt - h))
 
@@ -289,15 +300,15 @@ def vector_at(f: CADField, x, c):
     rho = jnp.stack([h / sc[:, 0], (1 - h) / sc[:, 1]], axis=1).reshape(-1)  # lo0, hi0, lo1, hi1
     # window distance d_n over the levels above the exit level
     e, side = cd["e"], cd["side"]
-    a = f.alpha
+    a = alpha
     keep = jnp.ones((), x.dtype)
     for j in range(d):
-        above = h[j] >= tgt[j]
+        above = h[j] >= mid[j]
         bound = jnp.where(above, cd["window"][j, 1], cd["window"][j, 0])
         on = jnp.where(above, cd["window_on"][j, 1], cd["window_on"][j, 0]) & (j > e)
-        den = bound - tgt[j]
+        den = bound - mid[j]
         okd = on & (jnp.abs(den) > 0)
-        t = jnp.where(okd, (h[j] - tgt[j]) / jnp.where(okd, den, 1.0), 0.0)
+        t = jnp.where(okd, (h[j] - mid[j]) / jnp.where(okd, den, 1.0), 0.0)
         wj = jnp.where(okd, bump((t - (1 - a)) / a), 0.0)
         keep = keep * (1 - wj)
     dn = 1 - keep
@@ -305,8 +316,8 @@ def vector_at(f: CADField, x, c):
     at_slot = jnp.arange(2 * d) == slot  # one-hot selections: no gathers or scatters
     rho_exit = jnp.sum(jnp.where(at_slot, rho, 0.0))
     win = cd["win"] & (e >= 0)
-    rho = rho + jnp.where(at_slot & win, f.kappa * jax.nn.relu(2 * dn - 1), 0.0)
-    rho_r = rho_exit + f.kappa * jax.nn.relu(1 - 2 * dn)
+    rho = rho + jnp.where(at_slot & win, kappa * jax.nn.relu(2 * dn - 1), 0.0)
+    rho_r = rho_exit + kappa * jax.nn.relu(1 - 2 * dn)
     rho = jnp.concatenate([rho, rho_r[None]])
     mask = jnp.concatenate([jnp.ones((2 * d,), bool), win[None]])
 
@@ -321,10 +332,10 @@ def vector_at(f: CADField, x, c):
     b = bump(s)
     vf_i = jnp.sum(jnp.where((jnp.arange(2 * d + 1) == i)[:, None], vf, 0.0), axis=0)
     v = unit((1 - b) * vf_i + b * vc)
-    d2 = jnp.sum((f.goal - x) ** 2)
+    d2 = jnp.sum((goal - x) ** 2)
     pos = d2 > 0
     dist = jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
-    v = v * jnp.where(kind == KIND_GOAL, goal_decay(dist, f.goal_radius), 1.0)
+    v = v * jnp.where(kind == KIND_GOAL, goal_decay(dist, goal_radius), 1.0)
     return jnp.where(valid, v, jnp.nan)
 
 
@@ -376,18 +387,18 @@ def locate_point(f: CADField, x):
 
 @jax.jit
 def _locate(f, p):
-    return jax.vmap(locate_point, in_axes=(None, 0))(f, p)
+    return row_map(lambda x: locate_point(f, x), p)
 
 
 @jax.jit
 def _evaluate(f, p):
-    c = jax.vmap(locate_point, in_axes=(None, 0))(f, p)
-    return jax.vmap(vector_at, in_axes=(None, 0, 0))(f, p, c)
+    # blocks of rows keep the intermediates in cache (see jaxfield._compact.row_map)
+    return row_map(lambda x: vector_at(f, x, locate_point(f, x)), p)
 
 
 @jax.jit
 def _evaluate_cells(f, p, c):
-    return jax.vmap(vector_at, in_axes=(None, 0, 0))(f, p, c)
+    return row_map(lambda x, cc: vector_at(f, x, cc), p, c)
 
 
 # ---------------------------------------------------------------- build -----
@@ -425,8 +436,8 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
     """The smooth feedback field on `cad` converging to `goal` (host: plan + pack).
 
     Args:
-        cad: from `jaxfield.cad.decompose`.
-        goal: `(2,)` point in a free 2-cell (not on a critical line).
+        cad: from `jaxfield.cad.decompose` (a 3-D `CAD3` gives a `CADField3`).
+        goal: `(2,)` point in a free 2-cell (not on a critical line); `(3,)` in 3-D.
         goal_radius: radius of the ball where the field decays to 0 (default: a
             quarter of the goal's distance to its cell's boundary).
         alpha: window margin of the satisfaction functions (0 < alpha < 1).
@@ -434,6 +445,10 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
         n_cheb: Chebyshev coefficients per section.
         dtype: float dtype (default: float64 under `jax_enable_x64`, else float32).
     """
+    if getattr(cad, "dim", 2) == 3:
+        from ._field3 import build_field3
+        return build_field3(cad, goal, goal_radius=goal_radius, alpha=alpha, kappa=kappa,
+                            n_cheb=n_cheb, dtype=dtype)
     t0 = time.perf_counter()
     if not 0 < alpha < 1:
         raise CADError(f"alpha must lie in (0, 1), got {alpha}")
@@ -534,31 +549,45 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
 
 # -------------------------------------------------------------- rollout -----
 
+def _loc_fn(f):
+    """The one-point locate kernel of a CAD field (2-D `locate_point` or the 3-D one)."""
+    return getattr(type(f), "locate_one", None) or locate_point
+
+
+def _vec_fn(f):
+    return getattr(type(f), "vector_one", None) or vector_at
+
+
 def _vel(f, y):
-    """The field at points `y (N, 2)` (located first), 0 where it is not finite."""
-    c = jax.vmap(locate_point, in_axes=(None, 0))(f, y)
-    v = jax.vmap(vector_at, in_axes=(None, 0, 0))(f, y, c)
+    """The field at points `y (N, d)` (located first), 0 where it is not finite."""
+    c = jax.vmap(_loc_fn(f), in_axes=(None, 0))(f, y)
+    v = jax.vmap(_vec_fn(f), in_axes=(None, 0, 0))(f, y, c)
     return jnp.where(jnp.isfinite(v), v, 0.0)
 
 
+def _vel_cells(f, y):
+    """The field at `y (N, d)` and the cells located there."""
+    c = jax.vmap(_loc_fn(f), in_axes=(None, 0))(f, y)
+    v = jax.vmap(_vec_fn(f), in_axes=(None, 0, 0))(f, y, c)
+    return jnp.where(jnp.isfinite(v), v, 0.0), c
+
+
 def _rk4(f, x, dt):
-    vel = functools.partial(_vel, f)
-    k1 = vel(x)
-    k2 = vel(x + 0.5 * dt * k1)
-    k3 = vel(x + 0.5 * dt * k2)
-    k4 = vel(x + dt * k3)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    k1, _ = _vel_cells(f, x)
+    k2, c2 = _vel_cells(f, x + 0.5 * dt * k1)
+    k3, c3 = _vel_cells(f, x + 0.5 * dt * k2)
+    k4, c4 = _vel_cells(f, x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), (c2, c3, c4)
 
 
 def _euler(f, x, dt):
-    return x + dt * _vel(f, x)
+    return x + dt * _vel(f, x), ()
 
 
 def _heun(f, x, dt):
-    vel = functools.partial(_vel, f)
-    k1 = vel(x)
-    k2 = vel(x + dt * k1)
-    return x + dt / 2 * (k1 + k2)
+    k1, _ = _vel_cells(f, x)
+    k2, c2 = _vel_cells(f, x + dt * k1)
+    return x + dt / 2 * (k1 + k2), (c2,)
 
 
 _METHODS = {"rk4": _rk4, "heun": _heun, "euler": _euler}
@@ -574,11 +603,27 @@ def _step(f, x, c, dt, method):
     traced, so the integrator is compiled once. A substep that would leave the free
     space is not taken (the trajectory waits for the next level)."""
     adv = _METHODS[method]
-    loc = jax.vmap(locate_point, in_axes=(None, 0))
+    loc = jax.vmap(_loc_fn(f), in_axes=(None, 0))
 
     def ok_of(c_old, c_new):
         nb = f.neighbors[jnp.maximum(c_old, 0)]
         return (c_new >= 0) & ((c_new == c_old) | jnp.any(nb == c_new[:, None], axis=1))
+
+    # fields with a `successor` array (3-D) also redo steps whose intermediate stages
+    # sample a cell off the plan (not the current one, its successor or the next one;
+    # thin cells:
+    # an RK4 stage beyond a sliver mixes fields that do not match across non-exit faces)
+    succ = getattr(f, "successor", None)
+
+    def stages_ok(c_old, stage_cells):
+        ok = jnp.ones(c_old.shape, bool)
+        if succ is None:
+            return ok
+        nxt = succ[jnp.maximum(c_old, 0)]
+        nxt2 = jnp.where(nxt >= 0, succ[jnp.maximum(nxt, 0)], -1)
+        for cs_ in stage_cells:
+            ok = ok & ((cs_ == c_old) | ((cs_ == nxt) & (nxt >= 0)) | ((cs_ == nxt2) & (nxt2 >= 0)))
+        return ok
 
     def redo(state, n):
         x1, c1, bad = state
@@ -586,9 +631,9 @@ def _step(f, x, c, dt, method):
 
         def body(_, carry):
             xs, cs, okall = carry
-            xn = adv(f, xs, h)
+            xn, stage_cells = adv(f, xs, h)
             cn = loc(f, xn)
-            good = ok_of(cs, cn)
+            good = ok_of(cs, cn) & stages_ok(cs, stage_cells)
             return jnp.where(good[:, None], xn, xs), jnp.where(good, cn, cs), okall & good
 
         xs, cs, okall = jax.lax.fori_loop(0, n, body, (x, c, jnp.ones_like(bad)))
@@ -605,7 +650,7 @@ def _step(f, x, c, dt, method):
 
 def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, method,
                   summary_only):
-    loc = jax.vmap(locate_point, in_axes=(None, 0))
+    loc = jax.vmap(_loc_fn(f), in_axes=(None, 0))
     c0 = loc(f, starts)
     reached0 = (jnp.linalg.norm(starts - f.goal, axis=1) <= goal_tol) & (c0 >= 0)
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
@@ -663,7 +708,8 @@ _rollout_jit = jax.jit(_rollout_impl, static_argnames=(
 def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_every=1,
             stop_when_done=True, integrator="rk4", summary_only=False, chunk_size=None,
             progress=None) -> Rollout:
-    """Integrate dx/dt = V(x) from `starts (N, 2)`; the same options and `Rollout`
+    """Integrate dx/dt = V(x) from `starts (N, d)` (a 2-D `CADField` or a 3-D
+    `CADField3`); the same options and `Rollout`
     as `jaxfield.rollout` (no `mesh`: one device). Jitted."""
     if steps < 0 or save_every < 1 or steps % save_every:
         raise CADError(f"steps ({steps}) must be >= 0 and a multiple of save_every "
@@ -689,7 +735,7 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
     for lo in range(0, n, chunk_size):
         b = x[lo:lo + chunk_size]
         if b.shape[0] < chunk_size:
-            b = jnp.concatenate([b, jnp.full((chunk_size - b.shape[0], 2), jnp.nan, x.dtype)])
+            b = jnp.concatenate([b, jnp.full((chunk_size - b.shape[0], f.dim), jnp.nan, x.dtype)])
         parts.append(_rollout_jit(f, b, dt_a, tol, **kw))
         if progress is not None:
             progress(min(n, lo + chunk_size), n)

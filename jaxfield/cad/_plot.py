@@ -20,6 +20,11 @@ def plot(cad, field=None, *, ax=None, trajectories=None, density=1.2, n_quiver=0
 
     from ._sections import section_value
 
+    if getattr(cad, "dim", 2) != 2:
+        from ._errors import CADError
+        raise CADError("jf.cad.plot draws 2-D decompositions; for 3-D see "
+                       "experiments/cad3_example.py")
+
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 7))
     (x0, x1), (y0, y1) = cad.box
