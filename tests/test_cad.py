@@ -362,8 +362,6 @@ def test_rollout_errors(one_disc):
         jf.rollout(f, s, dt=0.05, steps=10, integrator="leapfrog")
     with pytest.raises(jc.CADError, match="shape"):
         jf.evaluate(f, np.zeros((4, 3)))
-    with pytest.raises(jc.CADError, match="mesh"):
-        jf.locate(f, s, mesh=object())
 
 
 @pytest.mark.slow

@@ -68,6 +68,64 @@ def test_sharded_equals_unsharded_on_two_forced_cpu_devices():
     assert all(out.values()), out
 
 
+CAD_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    sys.path[:0] = [{root!r}]
+    import numpy as np, jax, sympy
+    import jaxfield as jf
+    import jaxfield.cad as jc
+
+    assert len(jax.devices()) == 2, jax.devices()
+    x, y, z = sympy.symbols("x y z")
+    def same(a, b):  # same NaN pattern, equal to float32 rounding (XLA may fuse the
+        a, b = np.asarray(a), np.asarray(b)  # per-device batch differently)
+        if not np.issubdtype(a.dtype, np.floating):
+            return bool(np.array_equal(a, b))
+        if not np.array_equal(np.isnan(a), np.isnan(b)):
+            return False
+        ok = ~np.isnan(a)
+        out["max_diff"] = max(out.get("max_diff", 0.0), float(np.max(np.abs(a[ok] - b[ok]), initial=0)))
+        return bool(np.allclose(a[ok], b[ok], rtol=0, atol=2e-6))
+    mesh = jf.make_mesh()
+    out = {{}}
+    cases = {{
+        "2d": (jc.decompose([x**2 + y**2 - 1], ((-3, 3), (-3, 3))), (0.3, -2.4)),
+        "3d": (jc.decompose([x**2 + y**2 + z**2 - 1], ((-3, 3), (-3, 3), (-3, 3))), (0.1, 0.05, -1.6)),
+    }}
+    for name, (cad, goal) in cases.items():
+        field = jc.build_field(cad, goal)
+        d = len(goal)
+        pts = np.random.default_rng(1).uniform(-2.9, 2.9, (301, d))   # odd: the sharded path pads
+        pts = pts[np.linalg.norm(pts, axis=1) > 1.05]
+        pts[3] = np.nan
+        c1 = jf.locate(field, pts)
+        out[name + "_locate"] = same(c1, jf.locate(field, pts, mesh=mesh))
+        out[name + "_evaluate"] = same(jf.evaluate(field, pts), jf.evaluate(field, pts, mesh=mesh))
+        out[name + "_evaluate_cells"] = same(jf.evaluate(field, pts, cells=c1),
+                                             jf.evaluate(field, pts, cells=c1, mesh=mesh))
+        kw = dict(dt=0.05, steps=400, save_every=20)
+        r1 = jf.rollout(field, pts[4:25], **kw)
+        r2 = jf.rollout(field, pts[4:25], mesh=mesh, **kw)
+        out[name + "_rollout"] = all(same(a, b) for a, b in zip(jax.tree.leaves(r1), jax.tree.leaves(r2)))
+        out[name + "_reached"] = bool(np.asarray(r1.reached).all())
+    print(json.dumps(out))
+    """
+)
+
+
+def test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices():
+    pytest.importorskip("sympy")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    code = CAD_SCRIPT.format(root=str(ROOT))
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    diff = out.pop("max_diff")
+    assert all(out.values()) and diff <= 2e-6, (out, diff)
+
+
 @pytest.fixture(scope="module")
 def maze_field():
     env = maze(0)

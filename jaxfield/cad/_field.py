@@ -71,9 +71,58 @@ class CADInfo(dict):
         return 0
 
 
+class _CADFieldAPI:
+    """What `jf.evaluate`, `jf.locate` and `jf.rollout` dispatch to, for the 2-D and
+    3-D CAD fields alike (they provide `dim`, `dtype`, `locate_one`, `vector_one`).
+    `mesh=` splits the points over the devices of a `jax.sharding.Mesh` with the
+    field replicated, exactly as for polygonal fields (`jaxfield._shard`)."""
+
+    def _points(self, points):
+        p = jnp.asarray(points)
+        if p.ndim == 0 or p.shape[-1] != self.dim:
+            raise CADError(f"points must have shape (..., {self.dim}), got {tuple(p.shape)}")
+        lead = p.shape[:-1]
+        return p.reshape(-1, self.dim).astype(self.dtype), lead
+
+    def _jf_locate(self, points, mesh=None):
+        p, lead = self._points(points)
+        n = p.shape[0]
+        if mesh is not None:
+            from .._shard import sharded_call
+
+            return sharded_call(_locate_body, mesh, self, (p,)).reshape(lead)
+        return _locate(self, _pad(p))[:n].reshape(lead)
+
+    def _jf_evaluate(self, points, cells=None, mesh=None):
+        p, lead = self._points(points)
+        n = p.shape[0]
+        c = None
+        if cells is not None:
+            c = jnp.asarray(cells, jnp.int32).reshape(-1)
+            if c.shape[0] != n:
+                raise CADError(f"cells has {c.shape[0]} entries for {n} points")
+        if mesh is not None:
+            from .._shard import sharded_call
+
+            v = (sharded_call(_evaluate_body, mesh, self, (p,)) if c is None
+                 else sharded_call(_evaluate_cells_body, mesh, self, (p, c)))
+        else:
+            v = (_evaluate(self, _pad(p)) if c is None
+                 else _evaluate_cells(self, _pad(p), _pad(c)))[:n]
+        return v.reshape(lead + (self.dim,))
+
+    def _jf_rollout(self, starts, dt, steps, *, goal_tol=None, save_every=1,
+                    stop_when_done=True, integrator="rk4", summary_only=False,
+                    chunk_size=None, progress=None, mesh=None):
+        return rollout(self, starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
+                       stop_when_done=stop_when_done, integrator=integrator,
+                       summary_only=summary_only, chunk_size=chunk_size, progress=progress,
+                       mesh=mesh)
+
+
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class CADField:
+class CADField(_CADFieldAPI):
     """A packed CAD field (pytree of arrays; `info` is static host metadata).
 
     Padding contract: `cyl_sections[k, m]` past the cylinder's real sections holds
@@ -140,44 +189,12 @@ class CADField:
     def n_cells(self) -> int:
         return self.cell_k.shape[0]
 
-    # -- dispatch targets of jf.evaluate / jf.locate / jf.rollout --------------
-    def _points(self, points):
-        p = jnp.asarray(points)
-        if p.ndim == 0 or p.shape[-1] != self.dim:
-            raise CADError(f"points must have shape (..., {self.dim}), got {tuple(p.shape)}")
-        lead = p.shape[:-1]
-        return p.reshape(-1, self.dim).astype(self.dtype), lead
+    # one-point kernels (the shared evaluate / locate / rollout use these)
+    def locate_one(self, x):
+        return locate_point(self, x)
 
-    def _no_mesh(self, mesh):
-        if mesh is not None:
-            raise CADError("CAD fields run on one device: mesh= is not supported")
-
-    def _jf_locate(self, points, mesh=None):
-        self._no_mesh(mesh)
-        p, lead = self._points(points)
-        n = p.shape[0]
-        return _locate(self, _pad(p))[:n].reshape(lead)
-
-    def _jf_evaluate(self, points, cells=None, mesh=None):
-        self._no_mesh(mesh)
-        p, lead = self._points(points)
-        n = p.shape[0]
-        if cells is None:
-            v = _evaluate(self, _pad(p))
-        else:
-            c = jnp.asarray(cells, jnp.int32).reshape(-1)
-            if c.shape[0] != n:
-                raise CADError(f"cells has {c.shape[0]} entries for {n} points")
-            v = _evaluate_cells(self, _pad(p), _pad(c))
-        return v[:n].reshape(lead + (self.dim,))
-
-    def _jf_rollout(self, starts, dt, steps, *, goal_tol=None, save_every=1,
-                    stop_when_done=True, integrator="rk4", summary_only=False,
-                    chunk_size=None, progress=None, mesh=None):
-        self._no_mesh(mesh)
-        return rollout(self, starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
-                       stop_when_done=stop_when_done, integrator=integrator,
-                       summary_only=summary_only, chunk_size=chunk_size, progress=progress)
+    def vector_one(self, x, c):
+        return vector_at(self, x, c)
 
 
 def _pad(a):
@@ -385,20 +402,22 @@ def locate_point(f: CADField, x):
     return jnp.where(ok, cell, -1).astype(jnp.int32)
 
 
-@jax.jit
-def _locate(f, p):
-    return row_map(lambda x: locate_point(f, x), p)
+# blocks of rows keep the intermediates in cache (see jaxfield._compact.row_map)
+def _locate_body(f, p):
+    return row_map(f.locate_one, p)
 
 
-@jax.jit
-def _evaluate(f, p):
-    # blocks of rows keep the intermediates in cache (see jaxfield._compact.row_map)
-    return row_map(lambda x: vector_at(f, x, locate_point(f, x)), p)
+def _evaluate_body(f, p):
+    return row_map(lambda x: f.vector_one(x, f.locate_one(x)), p)
 
 
-@jax.jit
-def _evaluate_cells(f, p, c):
-    return row_map(lambda x, cc: vector_at(f, x, cc), p, c)
+def _evaluate_cells_body(f, p, c):
+    return row_map(f.vector_one, p, c)
+
+
+_locate = jax.jit(_locate_body)
+_evaluate = jax.jit(_evaluate_body)
+_evaluate_cells = jax.jit(_evaluate_cells_body)
 
 
 # ---------------------------------------------------------------- build -----
@@ -549,26 +568,21 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
 
 # -------------------------------------------------------------- rollout -----
 
-def _loc_fn(f):
-    """The one-point locate kernel of a CAD field (2-D `locate_point` or the 3-D one)."""
-    return getattr(type(f), "locate_one", None) or locate_point
-
-
-def _vec_fn(f):
-    return getattr(type(f), "vector_one", None) or vector_at
+def _loc(f, p):
+    return jax.vmap(f.locate_one)(p)
 
 
 def _vel(f, y):
     """The field at points `y (N, d)` (located first), 0 where it is not finite."""
-    c = jax.vmap(_loc_fn(f), in_axes=(None, 0))(f, y)
-    v = jax.vmap(_vec_fn(f), in_axes=(None, 0, 0))(f, y, c)
+    c = jax.vmap(f.locate_one)(y)
+    v = jax.vmap(f.vector_one)(y, c)
     return jnp.where(jnp.isfinite(v), v, 0.0)
 
 
 def _vel_cells(f, y):
     """The field at `y (N, d)` and the cells located there."""
-    c = jax.vmap(_loc_fn(f), in_axes=(None, 0))(f, y)
-    v = jax.vmap(_vec_fn(f), in_axes=(None, 0, 0))(f, y, c)
+    c = jax.vmap(f.locate_one)(y)
+    v = jax.vmap(f.vector_one)(y, c)
     return jnp.where(jnp.isfinite(v), v, 0.0), c
 
 
@@ -603,7 +617,6 @@ def _step(f, x, c, dt, method):
     traced, so the integrator is compiled once. A substep that would leave the free
     space is not taken (the trajectory waits for the next level)."""
     adv = _METHODS[method]
-    loc = jax.vmap(_loc_fn(f), in_axes=(None, 0))
 
     def ok_of(c_old, c_new):
         nb = f.neighbors[jnp.maximum(c_old, 0)]
@@ -632,7 +645,7 @@ def _step(f, x, c, dt, method):
         def body(_, carry):
             xs, cs, okall = carry
             xn, stage_cells = adv(f, xs, h)
-            cn = loc(f, xn)
+            cn = _loc(f, xn)
             good = ok_of(cs, cn) & stages_ok(cs, stage_cells)
             return jnp.where(good[:, None], xn, xs), jnp.where(good, cn, cs), okall & good
 
@@ -650,8 +663,7 @@ def _step(f, x, c, dt, method):
 
 def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, method,
                   summary_only):
-    loc = jax.vmap(_loc_fn(f), in_axes=(None, 0))
-    c0 = loc(f, starts)
+    c0 = _loc(f, starts)
     reached0 = (jnp.linalg.norm(starts - f.goal, axis=1) <= goal_tol) & (c0 >= 0)
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
 
@@ -707,10 +719,10 @@ _rollout_jit = jax.jit(_rollout_impl, static_argnames=(
 
 def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_every=1,
             stop_when_done=True, integrator="rk4", summary_only=False, chunk_size=None,
-            progress=None) -> Rollout:
+            progress=None, mesh=None) -> Rollout:
     """Integrate dx/dt = V(x) from `starts (N, d)` (a 2-D `CADField` or a 3-D
-    `CADField3`); the same options and `Rollout`
-    as `jaxfield.rollout` (no `mesh`: one device). Jitted."""
+    `CADField3`); the same options and `Rollout` as `jaxfield.rollout`, `mesh`
+    included (the starts split over its devices, the field replicated). Jitted."""
     if steps < 0 or save_every < 1 or steps % save_every:
         raise CADError(f"steps ({steps}) must be >= 0 and a multiple of save_every "
                        f"({save_every}) >= 1")
@@ -726,8 +738,18 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
               method=integrator, summary_only=bool(summary_only))
     dt_a = jnp.asarray(dt, f.dtype)
     n = x.shape[0]
+
+    def run(b):
+        if mesh is None:
+            return _rollout_jit(f, b, dt_a, tol, **kw)
+        from .._rollout import _rollout_specs
+        from .._shard import sharded_call
+
+        return sharded_call(_rollout_impl, mesh, f, (b,), (dt_a, tol),
+                            out_specs=_rollout_specs, static=tuple(sorted(kw.items())))
+
     if chunk_size is None or chunk_size >= n:
-        out = _rollout_jit(f, x, dt_a, tol, **kw)
+        out = run(x)
         if progress is not None:
             progress(n, n)
         return out
@@ -736,7 +758,7 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
         b = x[lo:lo + chunk_size]
         if b.shape[0] < chunk_size:
             b = jnp.concatenate([b, jnp.full((chunk_size - b.shape[0], f.dim), jnp.nan, x.dtype)])
-        parts.append(_rollout_jit(f, b, dt_a, tol, **kw))
+        parts.append(run(b))
         if progress is not None:
             progress(min(n, lo + chunk_size), n)
     cat = lambda *a: jnp.concatenate(a, axis=0)[:n]  # noqa: E731

@@ -30,7 +30,6 @@ import jax.numpy as jnp
 import mpmath
 import numpy as np
 
-from .._compact import row_map
 from .._types import float_dtype
 from ._algebra import section_near
 from ._decompose import BOX_BOTTOM, BOX_TOP
@@ -41,10 +40,9 @@ from ._field import (
     KIND_MID,
     KIND_UNREACHABLE,
     CADInfo,
-    _pad,
+    _CADFieldAPI,
     _plan,
     blend,
-    rollout,
 )
 from ._sections import (
     SectionTable,
@@ -60,7 +58,7 @@ __all__ = ["CADField3", "bounds3", "build_field3", "locate_point3", "vector_at3"
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
-class CADField3:
+class CADField3(_CADFieldAPI):
     """A packed 3-D CAD field (pytree; `info` static host metadata).
 
     Attributes (C free 3-cells, K base cylinders, BC base 2-cells, P obstacles):
@@ -137,44 +135,6 @@ class CADField3:
 
     def vector_one(self, x, c):
         return vector_at3(self, x, c)
-
-    def _points(self, points):
-        p = jnp.asarray(points)
-        if p.ndim == 0 or p.shape[-1] != 3:
-            raise CADError(f"points must have shape (..., 3), got {tuple(p.shape)}")
-        lead = p.shape[:-1]
-        return p.reshape(-1, 3).astype(self.dtype), lead
-
-    def _no_mesh(self, mesh):
-        if mesh is not None:
-            raise CADError("CAD fields run on one device: mesh= is not supported")
-
-    def _jf_locate(self, points, mesh=None):
-        self._no_mesh(mesh)
-        p, lead = self._points(points)
-        n = p.shape[0]
-        return _locate3(self, _pad(p))[:n].reshape(lead)
-
-    def _jf_evaluate(self, points, cells=None, mesh=None):
-        self._no_mesh(mesh)
-        p, lead = self._points(points)
-        n = p.shape[0]
-        if cells is None:
-            v = _evaluate3(self, _pad(p))
-        else:
-            c = jnp.asarray(cells, jnp.int32).reshape(-1)
-            if c.shape[0] != n:
-                raise CADError(f"cells has {c.shape[0]} entries for {n} points")
-            v = _evaluate3_cells(self, _pad(p), _pad(c))
-        return v[:n].reshape(lead + (3,))
-
-    def _jf_rollout(self, starts, dt, steps, *, goal_tol=None, save_every=1,
-                    stop_when_done=True, integrator="rk4", summary_only=False,
-                    chunk_size=None, progress=None, mesh=None):
-        self._no_mesh(mesh)
-        return rollout(self, starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
-                       stop_when_done=stop_when_done, integrator=integrator,
-                       summary_only=summary_only, chunk_size=chunk_size, progress=progress)
 
 
 # ---------------------------------------------------------------- kernel ----
@@ -320,22 +280,6 @@ def vector_at3(f: CADField3, x, c):
     cd = {"kind": kind, "e": f.exit_dim[c], "side": f.exit_side[c], "win": f.has_window[c],
           "target": f.target[c], "scale": f.scale[c], "window": window, "window_on": won}
     return blend(x, h, J, cd, mid, valid, f.alpha, f.kappa, f.goal, f.goal_radius)
-
-
-@jax.jit
-def _locate3(f, p):
-    return row_map(lambda x: locate_point3(f, x), p)
-
-
-@jax.jit
-def _evaluate3(f, p):
-    # blocks of rows keep the intermediates in cache (see jaxfield._compact.row_map)
-    return row_map(lambda x: vector_at3(f, x, locate_point3(f, x)), p)
-
-
-@jax.jit
-def _evaluate3_cells(f, p, c):
-    return row_map(lambda x, cc: vector_at3(f, x, cc), p, c)
 
 
 # ---------------------------------------------------------------- build -----
