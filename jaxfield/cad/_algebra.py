@@ -39,14 +39,19 @@ def _rational(v):
     return r
 
 
-def as_poly(obstacle, index: int) -> sympy.Poly:
+def as_poly(obstacle, index: int, gens=None) -> sympy.Poly:
     """One obstacle `{p(x, y) <= 0}` as a squarefree `Poly` over QQ.
 
     Accepts a sympy expression in two symbols named x and y (a relation `lhs <= rhs`
     means `lhs - rhs <= 0`), or a coefficient array `c[i, j]` of `x**i * y**j`.
     Odd-multiplicity factors are kept once (same set); an even-multiplicity factor
-    would add a zero-width curve to the obstacle and is refused.
+    would add a zero-width curve to the obstacle and is refused. `gens`: the
+    variables (default `(X, Y)`; the 3-D constructor passes `(X, Y, Z)`, and a
+    coefficient array then has one axis per variable).
     """
+    gens = (X, Y) if gens is None else tuple(gens)
+    names_ok = [g.name for g in gens]
+    listed = ", ".join(names_ok[:-1]) + " and " + names_ok[-1]
     if isinstance(obstacle, sympy.Basic):
         expr = obstacle
         if isinstance(expr, sympy.core.relational.Relational):
@@ -55,28 +60,30 @@ def as_poly(obstacle, index: int) -> sympy.Poly:
                     f"obstacle {index}: relation {expr} must be of the form lhs <= rhs")
             expr = expr.lhs - expr.rhs
         names = {s.name: s for s in expr.free_symbols}
-        extra = set(names) - {"x", "y"}
+        extra = set(names) - set(names_ok)
         if extra:
             raise CADInputError(f"obstacle {index}: unknown symbols {sorted(extra)} "
-                                "(use x and y)")
-        expr = expr.subs({names[n]: s for n, s in (("x", X), ("y", Y)) if n in names})
+                                f"(use {listed})")
+        expr = expr.subs({names[g.name]: g for g in gens if g.name in names})
         expr = sympy.nsimplify(sympy.expand(expr), rational=True)
     else:
         c = np.asarray(obstacle, dtype=object)
-        if c.ndim != 2 or c.size == 0:
-            raise CADInputError(f"obstacle {index}: coefficient array must be 2-D "
-                                f"(c[i, j] of x**i y**j), got shape {c.shape}")
-        expr = sum(_rational(c[i, j]) * X**i * Y**j
-                   for i in range(c.shape[0]) for j in range(c.shape[1]))
+        if c.ndim != len(gens) or c.size == 0:
+            mono = " ".join(f"{g.name}**{i}" for g, i in zip(gens, "ijk"))
+            raise CADInputError(f"obstacle {index}: coefficient array must be {len(gens)}-D "
+                                f"(c[{', '.join('ijk'[:len(gens)])}] of {mono}), got shape {c.shape}")
+        expr = sum(_rational(c[idx]) * sympy.prod([g**e for g, e in zip(gens, idx)])
+                   for idx in np.ndindex(*c.shape))
     try:
-        p = sympy.Poly(expr, X, Y, domain=sympy.QQ)
+        p = sympy.Poly(expr, *gens, domain=sympy.QQ)
     except sympy.PolynomialError as e:
-        raise CADInputError(f"obstacle {index}: not a polynomial in x, y: {expr}") from e
+        raise CADInputError(f"obstacle {index}: not a polynomial in "
+                            f"{', '.join(names_ok)}: {expr}") from e
     if p.total_degree() < 1:
         raise CADInputError(f"obstacle {index}: constant polynomial {expr} is degenerate "
                             "(empty or everything)")
     coeff, factors = p.factor_list()
-    keep = sympy.Poly(1 if coeff > 0 else -1, X, Y, domain=sympy.QQ)
+    keep = sympy.Poly(1 if coeff > 0 else -1, *gens, domain=sympy.QQ)
     for f, m in factors:
         if m % 2 == 0:
             raise CADInputError(

@@ -162,29 +162,36 @@ class CAD:
         (obstacle, outside the box, or on a critical line / a section)."""
         px = mpmath.mpf(sympy.N(_rational(point[0]), 65))
         py = mpmath.mpf(sympy.N(_rational(point[1]), 65))
+        kj = self.sector_exact(px, py)
+        return -1 if kj is None else self.cylinders[kj[0]].sector_cell[kj[1]]
+
+    def sector_exact(self, px, py, y_lo=None, y_hi=None):
+        """`(cylinder k, sector j)` of the open 2-cell holding the mpf point
+        (px, py), by 60-digit section values; None outside the box or on a
+        critical line or a section. `y_lo`, `y_hi`: the box's y-range as mpf
+        (default: from `box`). Shared by the 2-D locator and the 3-D one's base."""
         xs = [f.x for f in self.fibres]
         if not (xs[0] < px < xs[-1]):
-            return -1
+            return None
         for f in self.fibres[1:-1]:
             if abs(px - f.x) < mpmath.mpf(10) ** -30:
-                return -1
+                return None
         k = int(np.searchsorted(np.array([float(v) for v in xs]), float(px))) - 1
         k = min(max(k, 0), len(self.cylinders) - 1)
         cyl = self.cylinders[k]
         (_, _), (y0, y1) = self.box
+        y0 = mpmath.mpf(y0) if y_lo is None else y_lo
+        y1 = mpmath.mpf(y1) if y_hi is None else y_hi
         ys = []
         for s in cyl.sections:
             if s.poly == BOX_BOTTOM:
-                ys.append(mpmath.mpf(y0))
+                ys.append(y0)
             elif s.poly == BOX_TOP:
-                ys.append(mpmath.mpf(y1))
+                ys.append(y1)
             else:
-                ys.append(section_near(self._C[s.poly], px, s.branch,
-                                       mpmath.mpf(y0), mpmath.mpf(y1)))
-        for j in range(len(ys) - 1):
-            if ys[j] < py < ys[j + 1]:
-                return cyl.sector_cell[j]
-        return -1
+                ys.append(section_near(self._C[s.poly], px, s.branch, y0, y1))
+        j = next((i for i in range(len(ys) - 1) if ys[i] < py < ys[i + 1]), None)
+        return None if j is None else (k, j)
 
 
 def _check_box(box):

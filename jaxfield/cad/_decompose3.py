@@ -50,6 +50,7 @@ from ._algebra import (
     X,
     Y,
     _rational,
+    as_poly,
     coeff_matrix,
     critical_values,
     fibre_points,
@@ -69,45 +70,9 @@ MERGE = mpmath.mpf(10) ** -12
 
 
 def as_poly3(obstacle, index: int) -> sympy.Poly:
-    """One obstacle `{p(x, y, z) <= 0}` as a squarefree `Poly` over QQ in (x, y, z)."""
-    if isinstance(obstacle, sympy.Basic):
-        expr = obstacle
-        if isinstance(expr, sympy.core.relational.Relational):
-            if not isinstance(expr, (sympy.LessThan, sympy.StrictLessThan)):
-                raise CADInputError(
-                    f"obstacle {index}: relation {expr} must be of the form lhs <= rhs")
-            expr = expr.lhs - expr.rhs
-        names = {s.name: s for s in expr.free_symbols}
-        extra = set(names) - {"x", "y", "z"}
-        if extra:
-            raise CADInputError(f"obstacle {index}: unknown symbols {sorted(extra)} "
-                                "(use x, y and z)")
-        expr = expr.subs({names[n]: s for n, s in (("x", X), ("y", Y), ("z", Z))
-                          if n in names})
-        expr = sympy.nsimplify(sympy.expand(expr), rational=True)
-    else:
-        c = np.asarray(obstacle, dtype=object)
-        if c.ndim != 3 or c.size == 0:
-            raise CADInputError(f"obstacle {index}: coefficient array must be 3-D "
-                                f"(c[i, j, k] of x**i y**j z**k), got shape {c.shape}")
-        expr = sum(_rational(c[i, j, k]) * X**i * Y**j * Z**k
-                   for i in range(c.shape[0]) for j in range(c.shape[1])
-                   for k in range(c.shape[2]))
-    try:
-        p = sympy.Poly(expr, X, Y, Z, domain=sympy.QQ)
-    except sympy.PolynomialError as e:
-        raise CADInputError(f"obstacle {index}: not a polynomial in x, y, z: {expr}") from e
-    if p.total_degree() < 1:
-        raise CADInputError(f"obstacle {index}: constant polynomial {expr} is degenerate "
-                            "(empty or everything)")
-    coeff, factors = p.factor_list()
-    keep = sympy.Poly(1 if coeff > 0 else -1, X, Y, Z, domain=sympy.QQ)
-    for f, m in factors:
-        if m % 2 == 0:
-            raise CADInputError(
-                f"obstacle {index}: factor {f.as_expr()} has even multiplicity {m}, so its "
-                "zero set is an obstacle of zero width; pass the squarefree part")
-        keep = keep * f
+    """One obstacle `{p(x, y, z) <= 0}` as a squarefree `Poly` over QQ in (x, y, z),
+    of degree <= 2 in z with a constant leading coefficient in z."""
+    keep = as_poly(obstacle, index, (X, Y, Z))
     dz = keep.degree(Z)
     if dz > 2:
         raise CADInputError(
@@ -338,29 +303,11 @@ class CAD3:
     def locate_exact(self, point) -> int:
         """Free 3-cell containing a point (60-digit section values), -1 if none."""
         px, py, pz = (mpmath.mpf(sympy.N(_rational(v), 65)) for v in point)
-        base = self.base
-        xs = [f.x for f in base.fibres]
-        if not (xs[0] < px < xs[-1]):
-            return -1
-        for f in base.fibres[1:-1]:
-            if abs(px - f.x) < mpmath.mpf(10) ** -30:
-                return -1
-        k = int(np.searchsorted(np.array([float(v) for v in xs]), float(px))) - 1
-        k = min(max(k, 0), len(base.cylinders) - 1)
-        cyl = base.cylinders[k]
         (_, _), (y0, y1), _ = self._exact_box
-        my0, my1 = mpmath.mpf(sympy.N(y0, 65)), mpmath.mpf(sympy.N(y1, 65))
-        ys = []
-        for s in cyl.sections:
-            if s.poly == BOX_BOTTOM:
-                ys.append(my0)
-            elif s.poly == BOX_TOP:
-                ys.append(my1)
-            else:
-                ys.append(section_near(base._C[s.poly], px, s.branch, my0, my1))
-        j = next((i for i in range(len(ys) - 1) if ys[i] < py < ys[i + 1]), None)
-        if j is None:
+        kj = self.base.sector_exact(px, py, mpmath.mpf(sympy.N(y0, 65)), mpmath.mpf(sympy.N(y1, 65)))
+        if kj is None:
             return -1
+        k, j = kj
         st = self.stacks[(k, j)]
         zs = [self._zval(zs_, px, py) for zs_ in st.sections]
         for i in range(len(zs) - 1):

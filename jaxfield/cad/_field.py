@@ -77,6 +77,18 @@ class _CADFieldAPI:
     `mesh=` splits the points over the devices of a `jax.sharding.Mesh` with the
     field replicated, exactly as for polygonal fields (`jaxfield._shard`)."""
 
+    @property
+    def dim(self) -> int:
+        return self.goal.shape[0]
+
+    @property
+    def dtype(self):
+        return self.goal.dtype
+
+    @property
+    def n_cells(self) -> int:
+        return self.cell_k.shape[0]
+
     def _points(self, points):
         p = jnp.asarray(points)
         if p.ndim == 0 or p.shape[-1] != self.dim:
@@ -176,18 +188,6 @@ class CADField(_CADFieldAPI):
     kappa: jax.Array
     box: jax.Array
     info: CADInfo = dc_field(metadata=dict(static=True), default_factory=CADInfo)
-
-    @property
-    def dim(self) -> int:
-        return self.goal.shape[0]
-
-    @property
-    def dtype(self):
-        return self.goal.dtype
-
-    @property
-    def n_cells(self) -> int:
-        return self.cell_k.shape[0]
 
     # one-point kernels (the shared evaluate / locate / rollout use these)
     def locate_one(self, x):

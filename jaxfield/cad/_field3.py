@@ -117,18 +117,6 @@ class CADField3(_CADFieldAPI):
     box: jax.Array
     info: CADInfo = dc_field(metadata={"static": True}, default_factory=CADInfo)
 
-    @property
-    def dim(self) -> int:
-        return 3
-
-    @property
-    def dtype(self):
-        return self.goal.dtype
-
-    @property
-    def n_cells(self) -> int:
-        return self.cell_k.shape[0]
-
     # one-point kernels (used by the shared rollout in `_field`)
     def locate_one(self, x):
         return locate_point3(self, x)
