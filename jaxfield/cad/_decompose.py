@@ -387,11 +387,12 @@ def _mp_eval(C, x, y):
     return s
 
 
-def goal_cell(cad: CAD, goal) -> int:
-    """The free 2-cell of the goal; `CADGoalError` if there is none."""
+def goal_cell(cad, goal) -> int:
+    """The free cell (2-D or 3-D CAD) of the goal; `CADGoalError` if there is none."""
     c = cad.locate_exact(goal)
     if c < 0:
-        raise CADGoalError(f"goal {tuple(map(float, goal))} is not in a free 2-cell "
-                           "(outside the box, in an obstacle, or on a critical line or "
-                           "section; move it slightly)")
+        d = len(goal)
+        raise CADGoalError(f"goal {tuple(map(float, goal))} is not in a free {d}-cell "
+                           f"(outside the box, in an obstacle, or on a critical "
+                           f"{'line' if d == 2 else 'plane'} or section; move it slightly)")
     return c

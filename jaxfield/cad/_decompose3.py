@@ -59,8 +59,8 @@ from ._algebra import (
     real_roots_in,
     section_near,
 )
-from ._decompose import BOX_BOTTOM, BOX_TOP, CAD, Cylinder, Fibre, Section, _mp_eval
-from ._errors import CADGoalError, CADInputError
+from ._decompose import BOX_BOTTOM, BOX_TOP, CAD, Cylinder, Fibre, Section, _mp_eval, goal_cell
+from ._errors import CADInputError
 
 __all__ = ["CAD3", "Cell3", "Edge", "Face3", "Z", "as_poly3", "decompose3"]
 
@@ -628,10 +628,4 @@ def decompose3(obstacles, box) -> CAD3:
     return cad
 
 
-def goal_cell3(cad: CAD3, goal) -> int:
-    c = cad.locate_exact(goal)
-    if c < 0:
-        raise CADGoalError(f"goal {tuple(map(float, goal))} is not in a free 3-cell "
-                           "(outside the box, in an obstacle, or on a critical plane or "
-                           "section; move it slightly)")
-    return c
+goal_cell3 = goal_cell  # the same exact locator check in 3-D
