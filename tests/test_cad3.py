@@ -7,6 +7,8 @@ properties, windows, continuity across the 2-cells trajectories cross, convergen
 with collisions checked by the polynomial signs (not by `locate`), input errors.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -311,11 +313,48 @@ def test_crossing_spheres_convergence_no_collision():
     assert cad.is_free((0.5 * (pos[:, 1:] + pos[:, :-1])).reshape(-1, 3)).all()
 
 
-def test_2d_only_helpers_refuse_3d(one_sphere, sphere_field):
-    with pytest.raises(jc.CADError, match="2-D"):
-        jc.check_field(sphere_field)
+def test_plot_refuses_3d(one_sphere):
     with pytest.raises(jc.CADError, match="2-D"):
         jc.plot(one_sphere)
+
+
+def test_check_field_3d(sphere_field, mixed_field):
+    """`check_field` on 3-D fields: the exact checks (plan, exit points in 60 digits)
+    and the sampled ones (inward next to obstacle surfaces, non-exit faces and walls;
+    outward face field on the exit windows; unit norm) all pass."""
+    for f in (sphere_field, mixed_field):
+        r = jc.check_field(f)
+        assert r["ok"], r
+        assert r["plan"]["how"] == "exact" and r["exit_points"]["how"].startswith("exact")
+        for k in ("inward", "exit_window", "unit"):
+            assert r[k]["how"].startswith("sampled")
+    # the mixed map has obstacle z-bounds, obstacle sectors on lateral sides (the
+    # pillar along z), faces of both levels and windows
+    kinds = r["inward"]["by_kind"]
+    assert kinds["obstacle"] > 300 and kinds["face"] > 1000 and kinds["wall"] > 500
+    assert r["exit_window"]["samples"] >= 16 * 50 and r["unit"]["samples"] > 3000
+
+
+def test_check_field_3d_catches_broken_fields(sphere_field):
+    f = sphere_field
+    succ, g = f.info["successor"], f.info["goal_cell"]
+    # a target moved out of its exit face (z above the window): exit_points only
+    c = next(i for i in range(f.n_cells) if succ[i] >= 0 and bool(f.has_window[i]))
+    r = jc.check_field(dataclasses.replace(f, target=f.target.at[c, 2].set(1.2)))
+    assert not r["ok"] and r["exit_points"]["bad_cells"] == [c]
+    assert r["plan"]["ok"] and r["exit_window"]["ok"]
+    # a successor cycle a -> b -> a: plan
+    a = next(i for i in range(f.n_cells) if succ[i] >= 0 and succ[i] != g)
+    b = succ[a]
+    r = jc.check_field(dataclasses.replace(f, successor=f.successor.at[b].set(a)))
+    assert not r["plan"]["ok"] and {a, b} <= set(r["plan"]["bad_cells"])
+    assert r["exit_points"]["ok"] and r["exit_window"]["ok"] and r["inward"]["ok"]
+    # exits flipped to the opposite side: the sampled checks see the field leave
+    # through non-exit faces and walls, and the windows pointing inward
+    r = jc.check_field(dataclasses.replace(
+        f, exit_side=jnp.where(f.exit_side >= 0, 1 - f.exit_side, -1)))
+    assert not r["exit_window"]["ok"] and r["exit_window"]["max_error"] > 1
+    assert not r["inward"]["ok"] and r["inward"]["violations"] > 0
 
 
 def test_transitions_follow_plan_windows_and_continuity(one_sphere, sphere_field,
