@@ -222,6 +222,35 @@ def _check_inside(p, i, box):
                 "set such as a half-plane or hyperbola always overflows)")
 
 
+def match_limits(secs, C, a, b, left, right, y0, y1, what: str = "obstacle"):
+    """Set `left` / `right` of every section of the cylinder over (a, b): the index
+    of the fibre point (in the fibres `left` at a and `right` at b) that the
+    section tends to at that end (its root at `a + delta` / `b - delta`, 60
+    digits). `CADInputError` when a branch disappears inside the interval or its
+    limit is no fibre point (degenerate input). Used by the 2-D constructor and the
+    3-D one's base CAD (`what` names the polynomials in the messages)."""
+    delta = (b - a) * mpmath.mpf(10) ** -40  # a 4-fold root moves by ~1e-10
+    for s in secs:
+        for end, xe, fb in (("left", a + delta, left), ("right", b - delta, right)):
+            if s.poly == BOX_BOTTOM:
+                idx = 0
+            elif s.poly == BOX_TOP:
+                idx = len(fb.points) - 1
+            else:
+                v = section_near(C[s.poly], xe, s.branch, y0, y1)
+                if v is None:
+                    raise CADInputError(
+                        f"{what} {s.poly}: a branch disappears inside an interval "
+                        "(is the polynomial squarefree and in general position?)")
+                dist = [abs(v - t) for t in fb.points]
+                idx = int(np.argmin([float(d_) for d_ in dist]))
+                if dist[idx] > mpmath.mpf(10) ** -8:
+                    raise CADInputError(
+                        f"{what} {s.poly}: the limit of a section at x = {float(xe):.6g} "
+                        "is no fibre point (degenerate input)")
+            setattr(s, end, idx)
+
+
 def decompose(obstacles, box) -> CAD:
     """Cylindrical algebraic decomposition of `box` minus the obstacles `{p <= 0}`.
 
@@ -292,28 +321,7 @@ def decompose(obstacles, box) -> CAD:
         secs.append(Section(BOX_TOP, 0, float(y1)))
         secs[-1]._mp = my1
         secs.sort(key=lambda s: s._mp)
-        # limits at both ends
-        delta = (b - a) * mpmath.mpf(10) ** -40  # a 4-fold root moves by ~1e-10
-        for s in secs:
-            ends = (("left", a + delta, fibres[k]), ("right", b - delta, fibres[k + 1]))
-            for end, xe, fb in ends:
-                if s.poly == BOX_BOTTOM:
-                    idx = 0
-                elif s.poly == BOX_TOP:
-                    idx = len(fb.points) - 1
-                else:
-                    v = section_near(C[s.poly], xe, s.branch, my0, my1)
-                    if v is None:
-                        raise CADInputError(
-                            f"obstacle {s.poly}: a branch disappears inside an interval "
-                            "(is the polynomial squarefree and in general position?)")
-                    dist = [abs(v - t) for t in fb.points]
-                    idx = int(np.argmin([float(d_) for d_ in dist]))
-                    if dist[idx] > mpmath.mpf(10) ** -8:
-                        raise CADInputError(
-                            f"obstacle {s.poly}: the limit of a section at x = {float(xe):.6g} "
-                            "is no fibre point (degenerate input)")
-                setattr(s, end, idx)
+        match_limits(secs, C, a, b, fibres[k], fibres[k + 1], my0, my1, "obstacle")
         free, cell_of, samples = [], [], []
         for j in range(len(secs) - 1):
             lo, hi = secs[j]._mp, secs[j + 1]._mp

@@ -57,9 +57,9 @@ from ._algebra import (
     projection,
     rational_between,
     real_roots_in,
-    section_near,
 )
-from ._decompose import BOX_BOTTOM, BOX_TOP, CAD, Cylinder, Fibre, Section, _mp_eval, goal_cell
+from ._decompose import (BOX_BOTTOM, BOX_TOP, CAD, Cylinder, Fibre, Section, _mp_eval, goal_cell,
+                         match_limits)
 from ._errors import CADInputError
 
 __all__ = ["CAD3", "Cell3", "Edge", "Face3", "Z", "as_poly3", "decompose3"]
@@ -419,25 +419,7 @@ def _base_cad(factors, box2):
             if secs[u + 1]._mp - secs[u]._mp < MERGE:
                 raise CADInputError("two base sections meet over an open x-interval "
                                     "(degenerate projection)")
-        delta = (b - a) * mpmath.mpf(10) ** -40
-        for s in secs:
-            for end, xe, fb in (("left", a + delta, fibres[k]), ("right", b - delta, fibres[k + 1])):
-                if s.poly == BOX_BOTTOM:
-                    idx = 0
-                elif s.poly == BOX_TOP:
-                    idx = len(fb.points) - 1
-                else:
-                    v = section_near(C[s.poly], xe, s.branch, my0, my1)
-                    if v is None:
-                        raise CADInputError("a base section disappears inside an interval "
-                                            "(input not in general position)")
-                    dist = [abs(v - t) for t in fb.points]
-                    idx = int(np.argmin([float(d_) for d_ in dist]))
-                    if dist[idx] > mpmath.mpf(10) ** -8:
-                        raise CADInputError(
-                            f"the limit of a base section at x = {float(xe):.6g} is no fibre "
-                            "point (input not in general position)")
-                setattr(s, end, idx)
+        match_limits(secs, C, a, b, fibres[k], fibres[k + 1], my0, my1, "base factor")
         samples = [(r, rational_between(secs[j]._mp, secs[j + 1]._mp))
                    for j in range(len(secs) - 1)]
         n = len(secs) - 1
