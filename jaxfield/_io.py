@@ -90,6 +90,9 @@ def load_field(path) -> Field:
             f"version {FORMAT_VERSION}; rebuild the field with `jaxfield build`"
         )
     try:
+        if "geometry/grid_edges" not in data:  # written before breakpoint grids: uniform
+            n = data["geometry/normals"]
+            data["geometry/grid_edges"] = np.zeros((n.shape[2], 0), n.dtype)
         geom = FieldGeometry(**{f.name: jnp.asarray(data["geometry/" + f.name]) for f in fields(FieldGeometry)})
         params = FieldParams(**{f.name: jnp.asarray(data["params/" + f.name]) for f in fields(FieldParams)})
     except KeyError as e:

@@ -43,9 +43,22 @@ def build_grid(
     lo = lo - 1e-9 * ext
     ext = ext * (1 + 2e-9)
     target = min(max(1.0, buckets_per_cell * cx.n_cells), max_buckets)
-    h = float(np.prod(ext) / target) ** (1.0 / d)
-    shape = np.maximum(1, np.ceil(ext / h)).astype(np.int64)
-    h_axis = ext / shape
+    edges = _breakpoints(cx, max_buckets) if d > 2 else None
+    if edges is None:
+        h = float(np.prod(ext) / target) ** (1.0 / d)
+        shape = np.maximum(1, np.ceil(ext / h)).astype(np.int64)
+        h_axis = ext / shape
+        # bucket boundaries per axis: (shape_k + 1,) each
+        axis_bounds = [lo[k] + h_axis[k] * np.arange(shape[k] + 1) for k in range(d)]
+        edges_out = np.zeros((d, 0))
+    else:
+        shape = np.array([len(e) + 1 for e in edges], dtype=np.int64)
+        h_axis = ext / shape  # unused by the device side (grid_inv_h) for breakpoint grids
+        axis_bounds = [np.concatenate([[lo[k]], e, [lo[k] + ext[k]]]) for k, e in enumerate(edges)]
+        m = max(len(e) for e in edges)
+        edges_out = np.full((d, max(m, 1)), np.inf)
+        for k, e in enumerate(edges):
+            edges_out[k, :len(e)] = e
     strides = np.append(np.cumprod(shape[::-1])[::-1][1:], 1).astype(np.int64)
     n_buckets = int(np.prod(shape))
     if d == 2:
@@ -64,8 +77,15 @@ def build_grid(
         # pair r of cell c is the mixed-radix digit vector of r in the box's counts
         vlo = np.minimum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
         vhi = np.maximum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
-        a = np.clip(np.floor((vlo - lo) / h_axis).astype(np.int64), 0, shape - 1)
-        b = np.clip(np.floor((vhi - lo) / h_axis).astype(np.int64), 0, shape - 1)
+        # buckets meeting the box's interior (a box ending on a boundary does not
+        # reach into the next bucket); np.searchsorted on each axis's boundaries
+        pad = 1e-9 * ext
+        a = np.stack([np.searchsorted(axis_bounds[k], vlo[:, k] + pad[k], side="right") - 1
+                      for k in range(d)], 1)
+        b = np.stack([np.searchsorted(axis_bounds[k], vhi[:, k] - pad[k], side="right") - 1
+                      for k in range(d)], 1)
+        a = np.clip(a, 0, shape - 1)
+        b = np.clip(np.maximum(b, a), 0, shape - 1)
         cnt = b - a + 1
         tot = np.prod(cnt, axis=1)
         cidx = np.repeat(np.arange(cx.n_cells), tot)
@@ -80,9 +100,10 @@ def build_grid(
     vmin = np.minimum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
     vmax = np.maximum.reduceat(cx.vertex, cx.vertex_start[:-1], axis=0)
     bcoord = np.stack(np.unravel_index(bucket, tuple(shape)), axis=1)
-    blo = lo + bcoord * h_axis
+    blo = np.stack([axis_bounds[k][bcoord[:, k]] for k in range(d)], 1)
+    bhi = np.stack([axis_bounds[k][bcoord[:, k] + 1] for k in range(d)], 1)
     share = np.prod(
-        np.clip(np.minimum(blo + h_axis, vmax[cidx]) - np.maximum(blo, vmin[cidx]), 0, None), axis=1
+        np.clip(np.minimum(bhi, vmax[cidx]) - np.maximum(blo, vmin[cidx]), 0, None), axis=1
     )
     order = np.lexsort((cidx, -share, bucket))
     bucket, cidx, share = bucket[order], cidx[order], share[order]
@@ -99,7 +120,31 @@ def build_grid(
         tail = np.array([share[pos >= j].sum() for j in range(1, k + 1)]) / total
         k0 = int(np.argmax(tail <= miss)) + 1
     return dict(lo=lo, inv_h=1.0 / h_axis, shape=shape, strides=strides,
-                cells=cells[:, :k0], overflow=cells[:, k0:])
+                cells=cells[:, :k0], overflow=cells[:, k0:], edges=edges_out)
+
+
+def _breakpoints(cx: CellComplex, max_buckets: int, per_axis: int = 64, per_cell: float = 8.0):
+    """Per-axis bucket boundaries from the cells' own coordinates, or None.
+
+    For a rectilinear complex (box worlds) the distinct vertex coordinates on each
+    axis are few, and a grid with exactly those boundaries puts about one cell in
+    each bucket, where a uniform grid (say 5 buckets per axis in 6-D) lists dozens.
+    Used when every axis has at most `per_axis` distinct coordinates and the grid
+    has at most `per_cell` buckets per cell (and `max_buckets`); coordinates closer
+    than 1e-9 of the extent are merged."""
+    lo, hi = cx.bounds
+    ext = float(np.max(hi - lo)) or 1.0
+    out = []
+    for k in range(cx.dim):
+        v = np.unique(np.round(cx.vertex[:, k] / (1e-9 * ext)) * (1e-9 * ext))
+        v = v[(v > lo[k] + 1e-9 * ext) & (v < hi[k] - 1e-9 * ext)]
+        if len(v) + 1 > per_axis:
+            return None
+        out.append(v)
+    n = int(np.prod([len(v) + 1 for v in out]))
+    if n > min(max_buckets, per_cell * cx.n_cells):
+        return None
+    return out
 
 
 def best_of(geom: FieldGeometry, x, candidates):
@@ -115,8 +160,14 @@ def best_of(geom: FieldGeometry, x, candidates):
     return jnp.where(inside, candidates[k], -1).astype(jnp.int32)
 
 
-def _bucket_row(geom: FieldGeometry, x):
-    b = jnp.floor((x - geom.grid_lo) * geom.grid_inv_h).astype(jnp.int32)
+def _bucket_row(geom: FieldGeometry, x, below: bool = False):
+    """Row of x's bucket. On a breakpoint grid a coordinate exactly on an edge
+    belongs to the bucket above it, or with `below` to the one below it."""
+    if geom.grid_edges.shape[1]:  # breakpoint grid (static shape): count the edges below x
+        cmp = (x[:, None] > geom.grid_edges) if below else (x[:, None] >= geom.grid_edges)
+        b = jnp.sum(cmp, axis=1).astype(jnp.int32)
+    else:
+        b = jnp.floor((x - geom.grid_lo) * geom.grid_inv_h).astype(jnp.int32)
     b = jnp.clip(b, 0, geom.grid_shape - 1)
     return jnp.sum(b * geom.grid_strides)
 
@@ -139,16 +190,22 @@ def locate_points(geom: FieldGeometry, points):
         return r, best_of(geom, x, geom.grid_cells[r])
 
     rows, found = row_map(primary, points)
-    k1 = geom.grid_overflow.shape[1]
-    if k1 == 0:
-        return found
-    miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
-
-    def overflow(p, r):
-        return (row_map(lambda x, rr: best_of(geom, x, geom.grid_overflow[rr]), p, r),)
-
     n = points.shape[0]
-    (found,) = on_subset(miss, overflow, (points, rows), (found,), size=max(64, n // 16))
+    if geom.grid_overflow.shape[1]:
+        miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
+
+        def overflow(p, r):
+            return (row_map(lambda x, rr: best_of(geom, x, geom.grid_overflow[rr]), p, r),)
+
+        (found,) = on_subset(miss, overflow, (points, rows), (found,), size=max(64, n // 16))
+    if geom.grid_edges.shape[1]:
+        # breakpoint grids list a cell only in the buckets its interior meets: a
+        # point exactly on an edge may lie in a cell of the bucket below
+        def below(p):
+            return (row_map(lambda x: best_of(geom, x, geom.grid_cells[_bucket_row(geom, x, True)]), p),)
+
+        tie = (found < 0) & jnp.any(points[:, :, None] == geom.grid_edges[None], axis=(1, 2))
+        (found,) = on_subset(tie, below, (points,), (found,), size=max(64, n // 16))
     return found
 
 

@@ -142,6 +142,7 @@ def pack(
         grid_strides=i(grid["strides"]),
         grid_cells=i(grid["cells"]),
         grid_overflow=i(grid["overflow"]),
+        grid_edges=f(grid["edges"]),
     )
     params = FieldParams(attractor=f(default_attractors(cx, plan)), face_vectors=f(vectors))
     seconds = dict(build_seconds or {})

@@ -59,6 +59,9 @@ class FieldGeometry:
             area first, -1 padded.
         grid_overflow: `(B, K1)` int32 further candidates of the few crowded
             buckets, searched only for points the first K0 missed; -1 padded.
+        grid_edges: `(d, M)` interior bucket boundaries per axis of a grid with
+            breakpoints from the data (rectilinear complexes: box worlds), +inf
+            padded; `(d, 0)` for a uniform grid (`grid_lo`, `grid_inv_h`).
     """
 
     normals: jax.Array
@@ -78,6 +81,7 @@ class FieldGeometry:
     grid_strides: jax.Array
     grid_cells: jax.Array
     grid_overflow: jax.Array
+    grid_edges: jax.Array
 
     @property
     def n_cells(self) -> int:

@@ -300,6 +300,46 @@ def test_locate_matches_exact_cells(world):
     assert np.all((p >= lo[c] - tol) & (p <= hi[c] + tol))
 
 
+def test_breakpoint_grid_locates_faces_and_boundary_points(world, tmp_path):
+    """Box worlds get a location grid whose bucket edges are the cells' own
+    coordinates (about one candidate per bucket); points on cell faces, on the
+    free space's boundary and at box corners are still located."""
+    d, bounds, boxes, cx, field = world
+    g = field.geometry
+    if d == 2:
+        assert g.grid_edges.shape[1] == 0  # 2-D keeps the uniform shapely-built grid
+        return
+    assert g.grid_edges.shape[1] > 0 and g.grid_cells.shape[1] <= 2
+    V = np.asarray(cx.vertex).reshape(cx.n_cells, -1, d)
+    lo, hi = V.min(1), V.max(1)
+    rng = np.random.default_rng(7)
+    # face points: a random cell, one coordinate pinned to its lower or upper side
+    c = rng.integers(0, cx.n_cells, 600)
+    p = lo[c] + rng.random((600, d)) * (hi[c] - lo[c])
+    axis = rng.integers(0, d, 600)
+    side = rng.random(600) < 0.5
+    p[np.arange(600), axis] = np.where(side, lo[c, axis], hi[c, axis])
+    p = np.concatenate([p, lo[c[:50]], hi[c[:50]]])  # and corners
+    got = np.asarray(jf.locate(field, p.astype(np.float32)))
+    assert np.all(got >= 0), f"{(got < 0).sum()} face / corner points not located"
+    tol = 1e-5
+    assert np.all((p >= lo[got] - tol) & (p <= hi[got] + tol))
+    # obstacle interiors stay outside
+    inside = np.array([(b[:, 0] + b[:, 1]) / 2 for b in boxes])
+    assert np.all(np.asarray(jf.locate(field, inside)) == -1)
+    # the grid survives save / load; a file without grid_edges (written before
+    # breakpoint grids, whose grids were uniform) loads with the uniform default
+    path = tmp_path / "f.npz"
+    jf.save_field(field, path)
+    back = jf.load_field(path)
+    np.testing.assert_array_equal(np.asarray(back.geometry.grid_edges), np.asarray(g.grid_edges))
+    data = dict(np.load(path, allow_pickle=False))
+    data.pop("geometry/grid_edges")
+    old = tmp_path / "old.npz"
+    np.savez(old, **data)
+    assert jf.load_field(old).geometry.grid_edges.shape == (d, 0)
+
+
 def test_certify_3d():
     bounds, boxes = box_world(3)
     cx = jf.decompose_boxes(bounds, boxes)
