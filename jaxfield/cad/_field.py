@@ -572,18 +572,16 @@ def _loc(f, p):
     return jax.vmap(f.locate_one)(p)
 
 
-def _vel(f, y):
-    """The field at points `y (N, d)` (located first), 0 where it is not finite."""
-    c = jax.vmap(f.locate_one)(y)
-    v = jax.vmap(f.vector_one)(y, c)
-    return jnp.where(jnp.isfinite(v), v, 0.0)
-
-
 def _vel_cells(f, y):
-    """The field at `y (N, d)` and the cells located there."""
-    c = jax.vmap(f.locate_one)(y)
+    """The field at points `y (N, d)` (located first; 0 where it is not finite) and
+    the cells located there."""
+    c = _loc(f, y)
     v = jax.vmap(f.vector_one)(y, c)
     return jnp.where(jnp.isfinite(v), v, 0.0), c
+
+
+def _vel(f, y):
+    return _vel_cells(f, y)[0]
 
 
 def _rk4(f, x, dt):
