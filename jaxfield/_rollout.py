@@ -233,6 +233,20 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         # internals on the way back: memory O(steps * N * d), not O(steps * stages)
         step = jax.checkpoint(step)
 
+    return drive(step, (starts, c0, reached0, hit0), dt, steps=steps, save_every=save_every,
+                 stop_when_done=stop_when_done, summary_only=summary_only)
+
+
+def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
+    """The time loop of a rollout, shared by polygonal and CAD fields.
+
+    `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit)` by one
+    integration step (k the step index). Every `save_every`-th state is kept (or
+    only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
+    every trajectory has reached the goal or left the free space (later rows repeat
+    the last state), otherwise fixed-length scans (reverse-differentiable)."""
+    starts, c0 = carry0[0], carry0[1]
+
     def chunk(carry, k0):
         carry, _ = jax.lax.scan(step, carry, k0 + jnp.arange(save_every, dtype=jnp.int32))
         return carry, (carry[0], carry[1])
@@ -240,7 +254,6 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
     def done(carry):
         return jnp.all(carry[2] | (carry[1] < 0))
 
-    carry0 = (starts, c0, reached0, hit0)
     n_saved = steps // save_every
     if summary_only:
         # no stored path: the carry alone, so memory is O(N) whatever `steps` is

@@ -44,7 +44,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .._kernel import bump, bump_parameter, goal_decay, unit
-from .._rollout import Rollout
+from .._rollout import Rollout, _concat, drive
 from .._compact import row_map
 from .._types import float_dtype
 from ._algebra import section_near
@@ -675,40 +675,8 @@ def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, me
         hit = jnp.where(~reached & now, k + 1, hit)
         return (xn, cn, reached | now, hit), None
 
-    def chunk(carry, k0):
-        carry, _ = jax.lax.scan(step, carry, k0 + jnp.arange(save_every, dtype=jnp.int32))
-        return carry, (carry[0], carry[1])
-
-    n_saved = steps // save_every
-    carry0 = (starts, c0, reached0, hit0)
-    xs = jnp.zeros((n_saved,) + starts.shape, starts.dtype)
-    cs = jnp.zeros((n_saved,) + c0.shape, jnp.int32)
-
-    def more(state):
-        k, carry, _, _ = state
-        go = k < n_saved
-        if stop_when_done:
-            go = go & ~jnp.all(carry[2] | (carry[1] < 0))
-        return go
-
-    def body(state):
-        k, carry, xs, cs = state
-        carry, (x, c) = chunk(carry, k * save_every)
-        if not summary_only:
-            xs, cs = xs.at[k].set(x), cs.at[k].set(c)
-        return k + 1, carry, xs, cs
-
-    k, carry, xs, cs = jax.lax.while_loop(more, body, (jnp.int32(0), carry0, xs, cs))
-    if summary_only:
-        pos = jnp.stack([starts, carry[0]], axis=1)
-        cells = jnp.stack([c0, carry[1]], axis=1)
-    else:
-        later = (jnp.arange(n_saved) >= k)[:, None]
-        xs = jnp.where(later[..., None], carry[0][None], xs)
-        cs = jnp.where(later, carry[1][None], cs)
-        pos = jnp.concatenate([starts[None], xs], axis=0).swapaxes(0, 1)
-        cells = jnp.concatenate([c0[None], cs], axis=0).swapaxes(0, 1)
-    return Rollout(pos, cells, carry[2], carry[3], jnp.asarray(dt, starts.dtype))
+    return drive(step, (starts, c0, reached0, hit0), dt, steps=steps, save_every=save_every,
+                 stop_when_done=stop_when_done, summary_only=summary_only)
 
 
 _rollout_jit = jax.jit(_rollout_impl, static_argnames=(
@@ -759,7 +727,4 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
         parts.append(run(b))
         if progress is not None:
             progress(min(n, lo + chunk_size), n)
-    cat = lambda *a: jnp.concatenate(a, axis=0)[:n]  # noqa: E731
-    return Rollout(cat(*[r.positions for r in parts]), cat(*[r.cells for r in parts]),
-                   cat(*[r.reached for r in parts]), cat(*[r.steps_to_goal for r in parts]),
-                   parts[0].dt)
+    return _concat(parts, n)
