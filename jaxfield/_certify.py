@@ -657,10 +657,13 @@ def check_field(field: Field, n: int = 500, *, seed: int = 0, starts=None, dt: f
         pts = []
         while sum(len(p) for p in pts) < n:
             q = lo + (hi - lo) * rng.random((4 * n, d))
-            keep = free_points(q)
-            if d > 2:  # starts must lie in a cell connected to the goal
+            if d > 2:  # starts must lie in a cell connected to the goal (one location)
                 c = in_cells(q)
-                keep &= (c >= 0) & field.info.plan.reachable[np.maximum(c, 0)]
+                keep = (c >= 0) & field.info.plan.reachable[np.maximum(c, 0)]
+                if is_free is not None:
+                    keep &= np.asarray(is_free(q), bool)
+            else:
+                keep = free_points(q)
             pts.append(q[keep])
         starts = np.concatenate(pts)[:n]
     starts = np.asarray(starts, dtype=np.float64)
