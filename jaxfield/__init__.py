@@ -24,39 +24,40 @@ from ._errors import (
     StartError as StartError,
     UnreachableCellsWarning as UnreachableCellsWarning,
 )
-from ._env import (
+# 1. geometry: maps, decompositions, cell complexes
+from ._geometry.env import (
     Environment as Environment,
     example_environment as example_environment,
     load_environment as load_environment,
 )
-from ._complex import CellComplex as CellComplex
-from ._decompose._nd import (
+from ._geometry.complex import CellComplex as CellComplex
+from ._geometry.decompose.nd import (
     decompose_arrangement as decompose_arrangement,
     decompose_boxes as decompose_boxes,
     decompose_sampled as decompose_sampled,
 )
+# 2. the discrete plan
 from ._plan import Plan as Plan, make_plan as make_plan
-from ._types import Field as Field, FieldGeometry as FieldGeometry, FieldParams as FieldParams
-from ._field import (
-    build_field as build_field,
-    decompose as decompose,
-    evaluate as evaluate,
-    locate as locate,
-)
-from ._rollout import Rollout as Rollout, rollout as rollout
+# 3-5. the packed field: arrays, parameters, evaluation
+from ._field.types import Field as Field, FieldGeometry as FieldGeometry, FieldParams as FieldParams
+from ._field.assemble import pack as pack
+from ._field.params import CELL_FIELDS as CELL_FIELDS, FACE_FIELDS as FACE_FIELDS
+from ._field.evaluate import evaluate as evaluate, locate as locate
+from ._field.io import load_field as load_field, save_field as save_field
 from ._shard import make_mesh as make_mesh, replicate as replicate, shard_points as shard_points
-from ._io import load_field as load_field, save_field as save_field
-from ._pack import pack as pack
-from . import cad as cad
-from ._certify import (
+# 6. trajectories
+from ._rollout import Rollout as Rollout, rollout as rollout
+# 7. checks: exact (certify) and sampled (check_field)
+from ._checks.certify import (
     Certificate as Certificate,
     CertificationError as CertificationError,
-    FieldCheck as FieldCheck,
     Violation as Violation,
     certify as certify,
-    check_field as check_field,
 )
-from ._fields import CELL_FIELDS as CELL_FIELDS, FACE_FIELDS as FACE_FIELDS
+from ._checks.sampled import FieldCheck as FieldCheck, check_field as check_field
+# 8. the pipeline in one call
+from ._build import build_field as build_field, decompose as decompose
+# 9. tuning and changing environments
 from ._dynamic import (
     add_obstacle as add_obstacle,
     faces_crossing as faces_crossing,
@@ -73,5 +74,7 @@ from ._tune import (
     tune as tune,
 )
 from . import losses as losses
+# 10. extensions built on the core
+from . import cad as cad
 
 __version__ = "0.1.0"

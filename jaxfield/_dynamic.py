@@ -21,13 +21,19 @@ import time
 import warnings
 
 import numpy as np
-import jax
 
-from ._complex import CellComplex
+from ._build import build_field
+from ._checks.certify import certify
+from ._checks.sampled import free_space
 from ._errors import JaxfieldError, UnreachableCellsWarning
-from ._pack import face_slots, default_attractors
+from ._field.assemble import pack
+from ._field.pack import plan_arrays, to_device
+from ._field.params import apply_families, default_attractors, face_slots
+from ._field.types import Field, register_method
+from ._geometry.complex import CellComplex
+from ._geometry.decompose import decompose_polygons
+from ._geometry.env import Environment
 from ._plan import make_plan
-from ._types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, Field
 
 __all__ = ["with_faces", "faces_crossing", "add_obstacle", "remove_obstacle"]
 
@@ -57,10 +63,15 @@ def faces_crossing(field: Field, geometry) -> list[tuple[int, int]]:
     return [(int(c), int(j)) for c, j, h in zip(a, fa, hit) if h]
 
 
+def _families(options: dict):
+    """The face/cell families recorded at build time (user arrays do not survive a
+    replan: they fall back to the defaults)."""
+    ff, cf = options.get("face_field", "normal"), options.get("cell_field", "exit-centroid")
+    return ("normal" if ff == "custom" else ff), ("exit-centroid" if cf == "custom" else cf)
+
+
 def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -> Field:
     """New plan on `cx` (same cells as `field`), re-using its geometry and location grid."""
-    from ._fields import apply_families
-
     info = field.info
     t0 = time.perf_counter()
     plan = make_plan(cx, info.plan.goal, method=info.plan.method)
@@ -70,21 +81,11 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
         warnings.warn(f"{plan.n_unreachable} of {cx.n_cells} cells are not connected to the goal's "
                       "cell after the change; the field is NaN there", UnreachableCellsWarning,
                       stacklevel=3)
-    geom, dtype = field.geometry, field.dtype
-    F = geom.max_faces
-    fc, fl = cx.face_cell, cx.face_local
-    neighbor = np.full((cx.n_cells, F), -1, dtype=np.int64)
-    slot = np.zeros((cx.n_cells, F), dtype=np.int64)
+    geom = field.geometry
     face_slot, vectors, _ = face_slots(cx, plan)
-    neighbor[fc, fl] = cx.face_neighbor
-    slot[fc, fl] = face_slot
-    kind = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
-    kind[plan.goal_cell] = CELL_GOAL
-    # cast on the host, then one batched transfer: `jnp.asarray(a, dtype)` would run
-    # a convert_element_type primitive per array (most of with_faces' time on small maps)
-    host = [np.asarray(a, np.int32) for a in (neighbor, slot, plan.exit_face, kind)]
-    host += [np.asarray(vectors, dtype), np.asarray(default_attractors(cx, plan), dtype)]
-    nb_, slot_, ex_, kind_, fv_, att_ = jax.device_put(host)
+    host = list(plan_arrays(cx, plan, face_slot, geom.max_faces))
+    host += [vectors, default_attractors(cx, plan)]
+    nb_, slot_, ex_, kind_, fv_, att_ = to_device(host, field.dtype)
     geom = dataclasses.replace(geom, neighbor=nb_, face_slot=slot_, exit_face=ex_, cell_kind=kind_)
     params = dataclasses.replace(field.params, face_vectors=fv_, attractor=att_)
     options = dict(info.options)
@@ -92,10 +93,7 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     new = Field(geometry=geom, params=params,
                 info=dataclasses.replace(info, complex=cx, plan=plan, options=options,
                                          build_seconds=seconds))
-    ff, cf = options.get("face_field", "normal"), options.get("cell_field", "exit-centroid")
-    ff = "normal" if ff == "custom" else ff  # user arrays do not survive a replan
-    cf = "exit-centroid" if cf == "custom" else cf
-    out = apply_families(new, ff, cf, options.get("field_options"))
+    out = apply_families(new, *_families(options), options.get("field_options"))
     seconds["assign"] = time.perf_counter() - t0
     return out
 
@@ -140,21 +138,16 @@ def with_faces(field: Field, closed=(), opened=()) -> Field:
 
 
 def _rebuild(field: Field, free, reason: str) -> Field:
-    from ._env import Environment
-    from ._field import build_field
-
     info = field.info
     env = info.environment
     starts = None if env is None else getattr(env, "starts", None)
     new_env = Environment(free, info.plan.goal, starts)
     o = info.options
+    ff, cf = _families(o)
     out = build_field(new_env, method=info.complex.method if info.complex.method in
                       ("convex", "triangles", "trapezoids") else "convex",
-                      plan=info.plan.method,
-                      buckets_per_cell=o.get("buckets_per_cell", 2.0),
-                      face_field=o.get("face_field", "normal") if o.get("face_field") != "custom" else "normal",
-                      cell_field=o.get("cell_field", "exit-centroid") if o.get("cell_field") != "custom"
-                      else "exit-centroid", field_options=o.get("field_options"))
+                      plan=info.plan.method, buckets_per_cell=o.get("buckets_per_cell", 2.0),
+                      face_field=ff, cell_field=cf, field_options=o.get("field_options"))
     out.info.options.update(update="rebuild", update_reason=reason)
     return out
 
@@ -162,10 +155,6 @@ def _rebuild(field: Field, free, reason: str) -> Field:
 def _local(field: Field, new_free, changed) -> Field:
     """Re-decompose the cells meeting `changed` inside `new_free`; raise on failure."""
     import shapely
-
-    from ._decompose import decompose_polygons
-    from ._env import Environment
-    from ._pack import pack
 
     t0 = time.perf_counter()
     info = field.info
@@ -200,18 +189,12 @@ def _local(field: Field, new_free, changed) -> Field:
     o = info.options
     out = pack(new_cx, plan, environment=new_env,
                buckets_per_cell=o.get("buckets_per_cell", 2.0), build_seconds=seconds)
-    from ._fields import apply_families
-
-    ff, cf = o.get("face_field", "normal"), o.get("cell_field", "exit-centroid")
-    out = apply_families(out, "normal" if ff == "custom" else ff,
-                         "exit-centroid" if cf == "custom" else cf, o.get("field_options"))
+    out = apply_families(out, *_families(o), o.get("field_options"))
     out.info.options.update(update="local", cells_replaced=len(touched), cells_added=len(pieces))
     return out
 
 
 def _change(field: Field, new_free, changed, local: bool) -> Field:
-    from ._certify import certify
-
     if local:
         try:
             out = _local(field, new_free, changed)
@@ -233,7 +216,7 @@ def add_obstacle(field: Field, obstacle, *, local: bool = True) -> Field:
     """
     import shapely
 
-    free = _free(field)
+    free = free_space(field)
     new_free = shapely.difference(free, obstacle)
     if isinstance(new_free, shapely.MultiPolygon):  # keep the goal's component
         g = shapely.Point(field.info.plan.goal)
@@ -251,12 +234,9 @@ def remove_obstacle(field: Field, obstacle, *, local: bool = True) -> Field:
     the free space. Local re-decomposition where possible, else a rebuild. Host side."""
     import shapely
 
-    free = _free(field)
+    free = free_space(field)
     new_free = shapely.union(free, obstacle)
     return _change(field, new_free, obstacle, local)
 
 
-def _free(field: Field):
-    from ._certify import _free_space
-
-    return _free_space(field)
+register_method("with_faces", with_faces)

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from ._complex import CellComplex
+from ._geometry.complex import CellComplex
 from ._errors import PlanError
 
 __all__ = ["Plan", "make_plan", "find_cell"]

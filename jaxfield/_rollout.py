@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
-from ._kernel import slack_at, vector_at
+from ._field.kernel import slack_at, vector_at
 from ._compact import on_subset, on_subset_once, row_map
-from ._locate import locate_points, walk_point
-from ._types import Field
+from ._field.locate import locate_points, walk_point
+from ._field.types import Field
 
 __all__ = ["Rollout", "rollout"]
 
@@ -364,7 +364,7 @@ def rollout(
       replicated); starts already split over several devices use their own mesh.
       Results are identical to the single-device run (see `docs/scale.md`).
     """
-    from ._field import _foreign, _mesh_for, _points
+    from ._field.evaluate import _foreign, _mesh_for, _points
 
     if _foreign(field):
         return field._jf_rollout(starts, dt, steps, goal_tol=goal_tol, save_every=save_every,

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import inspect
 import sys
 import time
 from dataclasses import dataclass, field as dc_field
@@ -49,8 +48,9 @@ import jax
 import jax.numpy as jnp
 
 from ._errors import StartError
-from ._fields import slot_constraints
-from ._types import CELL_INTERMEDIATE, Field, FieldParams
+from .losses import resolve as resolve_loss
+from ._field.params import slot_constraints
+from ._field.types import CELL_INTERMEDIATE, Field, FieldParams
 
 __all__ = ["Parameterization", "Unconstrained", "parameterize", "make_step", "TuneStep", "tune",
            "TuneHistory"]
@@ -250,36 +250,6 @@ def parameterize(field: Field, *, depth: float = 2.0, margin: float = 0.05,
 # -- the tuning loop -------------------------------------------------------------
 
 
-def _resolve_loss(loss) -> Callable:
-    """A loss as `f(rollout, field) -> scalar`: a name from `jaxfield.losses`, a
-    dict of name -> weight, or a callable of a Rollout (optionally of the field)."""
-    from . import losses
-
-    if isinstance(loss, str):
-        if loss not in losses.NAMES:
-            raise ValueError(f"loss must be one of {losses.NAMES}, a dict of weights or a callable; "
-                             f"got {loss!r}")
-        return getattr(losses, loss)
-    if isinstance(loss, dict):
-        return losses.weighted(loss)
-    if not callable(loss):
-        raise ValueError(f"loss must be a name, a dict of weights or a callable, got {type(loss).__name__}")
-    try:
-        params = inspect.signature(loss).parameters
-        takes_field = "field" in params or len(
-            [p for p in params.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-        ) >= 2 or any(p.kind == p.VAR_POSITIONAL for p in params.values())
-    except (TypeError, ValueError):
-        takes_field = False
-    return loss if takes_field else _of_rollout_only(loss)
-
-
-@functools.lru_cache(maxsize=None)
-def _of_rollout_only(loss):
-    """`loss(rollout)` as `f(rollout, field)` (cached: one wrapper, one compilation)."""
-    return lambda r, field=None: loss(r)
-
-
 def default_horizon(field: Field, dt: float | None = None, horizon: int | None = None):
     """(dt, horizon) for tuning rollouts: with `horizon` steps (default 400) of `dt`
     (default: so that 1.5 times the longest planned path fits), the slowest start
@@ -405,7 +375,7 @@ def make_step(field: Field, loss="bending", optimizer=None, *, dt: float | None 
         raise ValueError(f"integrator must be one of {tuple(INTEGRATORS)}, got {integrator!r}")
     if init not in ("field", "center"):
         raise ValueError(f"init must be 'field' or 'center', got {init!r}")
-    fn = _resolve_loss(loss)
+    fn = resolve_loss(loss)
     optimizer = _default_optimizer(float(learning_rate)) if optimizer is None else optimizer
     dt, horizon = default_horizon(field, dt, horizon)
     par = parameterize(field, depth=depth, margin=margin, shrink=shrink)
@@ -453,7 +423,7 @@ class TuneHistory:
 
 
 def _check_starts(field: Field, starts):
-    from ._field import locate
+    from ._field.evaluate import locate
 
     x = np.asarray(starts, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] != field.dim or len(x) == 0:

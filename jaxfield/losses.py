@@ -30,6 +30,8 @@ nothing. Losses that need the map (the goal, the obstacles) read it from `field`
 
 from __future__ import annotations
 
+import functools
+import inspect
 from typing import Callable
 
 import numpy as np
@@ -37,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 __all__ = ["length", "bending", "curvature", "time_to_goal", "clearance", "control_effort",
-           "weighted", "metrics", "NAMES"]
+           "weighted", "metrics", "resolve", "NAMES"]
 
 NAMES = ("length", "bending", "curvature", "time_to_goal", "clearance", "control_effort")
 
@@ -206,16 +208,42 @@ def control_effort(rollout, field=None, *, reduce="mean", omega: float = 4.0, ze
 def weighted(weights: dict) -> Callable:
     """A weighted sum of losses: `weighted({"bending": 1.0, "length": 0.1})`; keys
     are names of this module or callables `f(rollout, field)`."""
-    from ._tune import _resolve_loss
-
     if not weights:
         raise ValueError("weighted needs at least one loss")
-    parts = [(_resolve_loss(k), float(w)) for k, w in weights.items()]
+    parts = [(resolve(k), float(w)) for k, w in weights.items()]
 
     def loss(rollout, field=None):
         return sum(w * f(rollout, field) for f, w in parts)
 
     return loss
+
+
+def resolve(loss) -> Callable:
+    """A loss as `f(rollout, field) -> scalar`: a name from `jaxfield.losses`, a
+    dict of name -> weight, or a callable of a Rollout (optionally of the field)."""
+    if isinstance(loss, str):
+        if loss not in NAMES:
+            raise ValueError(f"loss must be one of {NAMES}, a dict of weights or a callable; "
+                             f"got {loss!r}")
+        return globals()[loss]
+    if isinstance(loss, dict):
+        return weighted(loss)
+    if not callable(loss):
+        raise ValueError(f"loss must be a name, a dict of weights or a callable, got {type(loss).__name__}")
+    try:
+        params = inspect.signature(loss).parameters
+        takes_field = "field" in params or len(
+            [p for p in params.values() if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        ) >= 2 or any(p.kind == p.VAR_POSITIONAL for p in params.values())
+    except (TypeError, ValueError):
+        takes_field = False
+    return loss if takes_field else _of_rollout_only(loss)
+
+
+@functools.lru_cache(maxsize=None)
+def _of_rollout_only(loss):
+    """`loss(rollout)` as `f(rollout, field)` (cached: one wrapper, one compilation)."""
+    return lambda r, field=None: loss(r)
 
 
 def metrics(rollout, field=None) -> dict:

@@ -225,7 +225,7 @@ def plot_field(
     unreachable cells) are masked, so no streamline enters an obstacle. Returns the
     `StreamplotSet` or `Quiver`.
     """
-    from ._field import evaluate
+    from ._field.evaluate import evaluate
 
     if kind not in ("stream", "quiver"):
         raise ValueError(f"kind must be 'stream' or 'quiver', got {kind!r}")
@@ -471,7 +471,7 @@ def plot_slice(ax, field, axes=(0, 1), at=None, *, resolution: int = 120, densit
     components of the field drawn as streamlines (the out-of-plane components
     are dropped, so a streamline is a projection, not a trajectory).
     Returns the `StreamplotSet`."""
-    from ._field import evaluate
+    from ._field.evaluate import evaluate
 
     i, j = axes
     xs, ys, pts = _slice_points(field, axes, at, resolution)

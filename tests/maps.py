@@ -1,7 +1,7 @@
 """Seeded generators of small test environments (host side, numpy + shapely).
 
 Every generator is a pure function of its arguments and returns a
-`jaxfield._env.Environment` whose free space is one connected component with the
+`jaxfield._geometry.env.Environment` whose free space is one connected component with the
 goal strictly inside and a few starts. Goals are jittered so that their x or y never
 coincides with a vertex coordinate. Each map stays below ~400 vertices.
 
@@ -15,7 +15,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, MultiPolygon, Polygon, box
 
-from jaxfield._env import Environment
+from jaxfield._geometry.env import Environment
 
 __all__ = [
     "ALL_MAPS",

@@ -9,7 +9,7 @@ import shapely
 import jax.numpy as jnp
 
 import jaxfield as jf
-from jaxfield._certify import region_vertices
+from jaxfield._checks.certify import region_vertices
 from maps import ALL_MAPS
 
 

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import MultiPolygon, Polygon, box
 
-from jaxfield._decompose import METHODS, check_cells, decompose_polygons
+from jaxfield._geometry.decompose import METHODS, check_cells, decompose_polygons
 from jaxfield._errors import DecompositionError
 
 

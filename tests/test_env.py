@@ -1,4 +1,4 @@
-"""Tests of `jaxfield._env` (loading, validation, cleaning, inflation) and `tests/maps.py`."""
+"""Tests of `jaxfield._geometry.env` (loading, validation, cleaning, inflation) and `tests/maps.py`."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import shapely
 from maps import ALL_MAPS, sample_free
 from shapely.geometry import MultiPolygon, Polygon, box
 
-from jaxfield._env import Environment, example_environment, load_environment
+from jaxfield._geometry.env import Environment, example_environment, load_environment
 from jaxfield._errors import (
     EmptyFreeSpaceError,
     EnvironmentError,

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 from scipy.spatial import Delaunay
 
 import jaxfield as jf
-from jaxfield._kernel import bump
+from jaxfield._field.kernel import bump
 from jaxfield._plan import make_plan
 
 import reference
@@ -331,7 +331,7 @@ def test_padded_face_slots_have_no_influence(random_fields):
 
 
 def test_evaluate_compiles_once_per_shape(random_fields):
-    from jaxfield import _field
+    from jaxfield._field import evaluate as _field
 
     with jax.enable_x64(True):
         field = random_fields[0]
@@ -347,7 +347,7 @@ def test_evaluate_compiles_once_per_shape(random_fields):
 def test_bump_derivatives_finite_in_float32():
     """Near the cut-off the chain rule squares exp(L): with L = 80 that overflowed
     float32 and gave NaN derivatives (seen by the tracking law's Jacobian)."""
-    from jaxfield._kernel import bump
+    from jaxfield._field.kernel import bump
 
     s = jnp.linspace(1e-5, 1 - 1e-5, 400_001, dtype=jnp.float32)
     d1 = jax.vmap(jax.grad(bump))(s)

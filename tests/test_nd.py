@@ -352,7 +352,7 @@ def test_certify_3d_theorem1_identity_matches_exact_regions():
     """In d > 2 certify takes Theorem 1's margins from Proposition 2's slacks; they
     must equal (exit) or bound from below (bisector) the minima over the exact
     regions of influence, and a broken attractor must still be reported."""
-    from jaxfield._certify import region_vertices
+    from jaxfield._checks.certify import region_vertices
 
     bounds, boxes = box_world(3)
     cx = jf.decompose_boxes(bounds, boxes)

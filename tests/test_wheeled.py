@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 import jaxfield as jf
 from jaxfield import nonholonomic as nh
-from jaxfield._kernel import vector_at
+from jaxfield._field.kernel import vector_at
 from maps import sample_free, u_trap
 
 

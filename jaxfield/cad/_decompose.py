@@ -38,7 +38,7 @@ from ._algebra import (
 )
 from ._errors import CADGoalError, CADInputError
 
-__all__ = ["CAD", "Section", "Cylinder", "Fibre", "Cell", "Face", "decompose"]
+__all__ = ["CAD", "Section", "Cylinder", "Fibre", "Cell", "Face", "decompose2"]
 
 BOX_BOTTOM, BOX_TOP = -1, -2
 
@@ -251,8 +251,9 @@ def match_limits(secs, C, a, b, left, right, y0, y1, what: str = "obstacle"):
             setattr(s, end, idx)
 
 
-def decompose(obstacles, box) -> CAD:
-    """Cylindrical algebraic decomposition of `box` minus the obstacles `{p <= 0}`.
+def decompose2(obstacles, box) -> CAD:
+    """Cylindrical algebraic decomposition of `box` minus the obstacles `{p <= 0}`
+    in the plane (`jaxfield.cad.decompose` dispatches here for a 2-interval box).
 
     Args:
         obstacles: sympy expressions in `x`, `y` (each meaning `expr <= 0`), or
@@ -260,18 +261,11 @@ def decompose(obstacles, box) -> CAD:
             taken as the exact decimals they print as).
         box: `((xmin, xmax), (ymin, ymax))`.
 
-    With a 3-interval box `((xmin, xmax), (ymin, ymax), (zmin, zmax))` and
-    expressions in x, y, z this is the 3-D constructor (`_decompose3.decompose3`,
-    returns a `CAD3`; obstacles of degree <= 2 in z, see `docs/cad.md`).
-
     Returns a `CAD` (host data). Not jitted; exact algebra in sympy (see
     `docs/cad.md`). Raises `CADInputError` naming the obstacle for non-polynomial,
     constant, non-squarefree (even-multiplicity factor), empty, zero-area or
     overflowing inputs.
     """
-    if isinstance(box, (tuple, list)) and len(box) == 3:
-        from ._decompose3 import decompose3
-        return decompose3(obstacles, box)
     t0 = time.perf_counter()
     box = _check_box(box)
     (x0, x1), (y0, y1) = box

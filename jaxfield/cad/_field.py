@@ -43,10 +43,10 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .._kernel import bump, bump_parameter, goal_decay, unit
+from .._field.kernel import bump, bump_parameter, goal_decay, unit
 from .._rollout import Rollout, _concat, drive
 from .._compact import row_map
-from .._types import float_dtype
+from .._field.types import float_dtype
 from ._algebra import section_near
 from ._decompose import CAD, goal_cell
 from ._errors import CADError
@@ -55,7 +55,7 @@ from ._sections import (
     section_value_row, u_of_x,
 )
 
-__all__ = ["CADField", "build_field", "vector_at", "locate_point"]
+__all__ = ["CADField", "build_field2", "vector_at", "locate_point"]
 
 KIND_GOAL, KIND_MID, KIND_UNREACHABLE = 1, 0, -1
 
@@ -450,7 +450,7 @@ def _plan(cad: CAD, g: int):
     return succ, exit_face, dist
 
 
-def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: float = 1.0,
+def build_field2(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: float = 1.0,
                 n_cheb: int = 24, dtype=None) -> CADField:
     """The smooth feedback field on `cad` converging to `goal` (host: plan + pack).
 
@@ -464,10 +464,6 @@ def build_field(cad: CAD, goal, *, goal_radius=None, alpha: float = 0.5, kappa: 
         n_cheb: Chebyshev coefficients per section.
         dtype: float dtype (default: float64 under `jax_enable_x64`, else float32).
     """
-    if getattr(cad, "dim", 2) == 3:
-        from ._field3 import build_field3
-        return build_field3(cad, goal, goal_radius=goal_radius, alpha=alpha, kappa=kappa,
-                            n_cheb=n_cheb, dtype=dtype)
     t0 = time.perf_counter()
     if not 0 < alpha < 1:
         raise CADError(f"alpha must lie in (0, 1), got {alpha}")

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import mpmath
 import numpy as np
 
-from .._types import float_dtype
+from .._field.types import float_dtype
 from ._algebra import section_near
 from ._decompose import BOX_BOTTOM, BOX_TOP
 from ._decompose3 import CAD3, WALL_LO, goal_cell3

@@ -53,9 +53,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import JaxfieldError, StartError
-from .._kernel import vector_at
+from .._field.kernel import vector_at
 from .._compact import on_subset
-from .._locate import locate_points
+from .._field.locate import locate_points
 from .._rollout import Rollout, _track
 
 __all__ = [
@@ -424,7 +424,7 @@ def track(
                             f"({save_every}) >= 1")
     _positive("dt", dt)
     p = _poses(field, poses)
-    from .._field import locate
+    from .._field.evaluate import locate
 
     c = np.asarray(locate(field, p[:, :2]))
     if np.any(c < 0):
@@ -477,7 +477,7 @@ def replay(poses, inputs, dt: float, *, noise: tuple[float, float] = (0.0, 0.0),
 
 def heading_of(field, points):
     """`theta_V = atan2(V)` at `points (N, 2)` (NaN outside the free space or at the goal)."""
-    from .._field import evaluate
+    from .._field.evaluate import evaluate
 
     v = evaluate(field, points)
     return jnp.where(jnp.sum(v * v, axis=-1) > 0, jnp.arctan2(v[..., 1], v[..., 0]), jnp.nan)
@@ -526,7 +526,7 @@ def curvature_check(field, r_min: float, *, n: int = 20000, seed: int = 0,
     uniformly over the field's cells (host side rejection sampling of the bounding
     box), drops those within `exclude_goal` (default: the goal radius) of the goal,
     and compares `max |kappa|` of the integral curves with `1 / r_min`."""
-    from .._field import locate
+    from .._field.evaluate import locate
 
     r_min = _positive("r_min", r_min)
     geom = field.geometry

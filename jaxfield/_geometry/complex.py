@@ -18,7 +18,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ._errors import DecompositionError
+from .._errors import DecompositionError
 
 __all__ = ["CellComplex"]
 
@@ -277,7 +277,7 @@ class CellComplex:
         cyclic order that starts at the first kept input row), so the field
         built on it equals the one built on the same polygons.
         """
-        from ._decompose._nd import polytope_complex
+        from .polytopes import polytope_complex
 
         return polytope_complex(cls, polytopes, method=method, tol=tol)
 

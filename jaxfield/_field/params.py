@@ -1,6 +1,9 @@
-"""The families of face and cell vector fields of section IV-D (host side, numpy).
+"""The field's parameters, all in one place (host side, numpy): which face rows
+share a parameter row (`face_slots`), the default attractors, the families of
+face and cell vector fields of section IV-D, their admissible sets, and
+`apply_families`, which puts a family's parameters into a packed field.
 
-Face fields (one constant vector per face slot, see `_pack.face_slots`):
+Face fields (one constant vector per face slot, see `face_slots`):
 
 * `"normal"`: perpendicular to the face - inward, outward on the exit face
   (the paper's default; admissible by construction);
@@ -39,16 +42,53 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._complex import CellComplex
-from ._pack import face_slots, default_attractors
-from ._plan import Plan
-from ._types import CELL_CONSTANT, CELL_INTERMEDIATE
+from .._geometry.complex import CellComplex
+from .pack import to_device
+from .._plan import Plan
+from .types import CELL_CONSTANT, CELL_INTERMEDIATE
 
-__all__ = ["FACE_FIELDS", "CELL_FIELDS", "face_vectors", "slot_constraints", "attractors", "DEFAULT_OPTIONS"]
+__all__ = ["FACE_FIELDS", "CELL_FIELDS", "DEFAULT_OPTIONS", "face_slots", "default_attractors",
+           "face_vectors", "slot_constraints", "attractors", "admissible", "apply_families"]
 
 FACE_FIELDS = ("normal", "toward-exit", "away-from-exit", "centroid")
 CELL_FIELDS = ("exit-centroid", "exit-point", "beyond-exit", "constant")
 DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0)
+
+
+def face_slots(cx: CellComplex, plan: Plan):
+    """Assign one parameter row per face vector field (vectorised over face rows).
+
+    A face the plan crosses (the exit face of one of its two cells) gets ONE row
+    shared by both cells, pointing out of the cell that exits through it: the
+    field is then continuous across it. Every other face - free-space boundary,
+    or a face between two cells neither of which exits through it - gets a row
+    per side pointing into that side's cell (Definition 3 asks both cells for an
+    inward face field there, which one shared vector cannot be; no integral
+    curve reaches such a face, both sides flow away from it).
+    Returns (slot per face row (E,), initial vectors (S, d), shared (S,) bool).
+    """
+    c, j = cx.face_cell, cx.face_local
+    m, mj = cx.face_neighbor, cx.face_neighbor_face
+    exits_here = plan.exit_face[c] == j
+    enters_here = (m >= 0) & (plan.exit_face[np.maximum(m, 0)] == mj)
+    crossing = exits_here | enters_here
+    partner = np.where(m >= 0, cx.face_start[np.maximum(m, 0)] + mj, -1)
+    rows = np.arange(len(c))
+    rep = np.where(crossing & (m < c), partner, rows)  # both sides name the lower cell's row
+    reps, slot = np.unique(rep, return_inverse=True)
+    sign = np.where(exits_here[reps], 1.0, -1.0)  # out of the exiting cell, else inward
+    vectors = sign[:, None] * cx.face_normal[reps]
+    return slot, vectors, crossing[reps]
+
+
+def default_attractors(cx: CellComplex, plan: Plan) -> np.ndarray:
+    """Attractor p of each cell: the centroid of its exit face (goal for the goal
+    cell, the cell centroid where unreachable)."""
+    att = cx.centroids.copy()
+    c = np.flatnonzero(plan.exit_face >= 0)
+    att[c] = cx.face_centroids[cx.face_start[c] + plan.exit_face[c]]
+    att[plan.goal_cell] = plan.goal
+    return att
 
 
 def _unit(v):
@@ -223,16 +263,11 @@ def _user_array(value, like, name: str, meaning: str) -> np.ndarray:
     return arr
 
 
-def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None,
-                   strict: bool = False):
-    """Replace a packed field's parameters by the named families (or user arrays),
-    record the choice in `field.info.options`, and with `strict` certify it (host side)."""
+def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None):
+    """Replace a packed field's parameters by the named families (or user arrays)
+    and record the choice in `field.info.options` (host side). Certifying the
+    result (`strict=True` of `build_field`) is the caller's business."""
     import dataclasses
-
-    import jax
-
-    def dev(a, dt):  # host cast + transfer (cheaper than jnp.asarray(a, dt) on small maps)
-        return jax.device_put(np.asarray(a, dt))
 
     cx, plan = field.info.complex, field.info.plan
     opts = dict(DEFAULT_OPTIONS)
@@ -242,13 +277,12 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     opts.update(field_options or {})
     params = field.params
     dtype = field.dtype
+    fv = att = None
     if isinstance(face_field, str):
         if face_field != "normal":
             fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
-            params = dataclasses.replace(params, face_vectors=dev(fv, dtype))
     else:
         fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
-        params = dataclasses.replace(params, face_vectors=dev(fv, dtype))
     geom = field.geometry
     kind = np.asarray(geom.cell_kind)
     kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
@@ -256,11 +290,14 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         if cell_field != "exit-centroid":
             att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
                                     depth=opts["depth"], return_constant=True)
-            params = dataclasses.replace(params, attractor=dev(att, dtype))
             kind = np.where(const, CELL_CONSTANT, kind)
     else:
         att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
-        params = dataclasses.replace(params, attractor=dev(att, dtype))
+    (kind_dev,) = to_device([kind], dtype)
+    if fv is not None:
+        params = dataclasses.replace(params, face_vectors=to_device([fv], dtype)[0])
+    if att is not None:
+        params = dataclasses.replace(params, attractor=to_device([att], dtype)[0])
     options = dict(field.info.options)
     options.update(
         face_field=face_field if isinstance(face_field, str) else "custom",
@@ -268,14 +305,5 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         field_options=opts,
     )
     info = dataclasses.replace(field.info, options=options)
-    geom = dataclasses.replace(geom, cell_kind=dev(kind, np.int32))
-    out = dataclasses.replace(field, geometry=geom, params=params, info=info)
-    if strict:
-        from ._certify import CertificationError, certify
-
-        cert = certify(out)
-        if not cert.ok:
-            raise CertificationError(
-                "the field does not carry the guarantee (strict=True):\n" + cert.summary()
-            )
-    return out
+    geom = dataclasses.replace(geom, cell_kind=kind_dev)
+    return dataclasses.replace(field, geometry=geom, params=params, info=info)

@@ -1,25 +1,55 @@
-"""Point location: a uniform bucket grid built at packing time, a walk along
-the adjacency for tracking.
+"""CellComplex + Plan -> the padded geometry arrays of a `Field` (host side).
 
-Host side (`build_grid`, numpy/shapely) chooses every shape; device side
-(`locate_point`, `walk_point`) is written for one point and vmapped.
-
-Tie-breaking: among the candidate cells that contain a point (within
-`locate_tol`), the one whose binding face is farthest (the most interior) wins;
-on an exact tie, the lowest candidate position, i.e. the lowest cell id, wins.
-Points on shared faces and vertices therefore get a deterministic cell.
+The only place array shapes are chosen: the face slots per cell (`round_faces`),
+the point-location bucket grid (`build_grid`) and every padded array of
+`FieldGeometry` (`pack_geometry`). The parameters (face vectors, attractors, and
+which face rows share a parameter row) come from `params.py`; `assemble.pack`
+puts the two together.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import jax.numpy as jnp
+import jax
 
-from ._compact import on_subset, row_map
-from ._complex import CellComplex
-from ._types import FieldGeometry
+from .._geometry.complex import CellComplex
+from .._plan import Plan
+from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
-__all__ = ["build_grid", "locate_point", "locate_points", "walk_point", "best_of"]
+__all__ = ["round_faces", "build_grid", "plan_arrays", "pack_geometry", "goal_distances",
+           "to_device"]
+
+
+def round_faces(f: int) -> int:
+    """Face slots per cell: the largest face count rounded up to a multiple of 4,
+    so maps of similar cells share compiled code."""
+    return max(4, -(-int(f) // 4) * 4)
+
+
+def to_device(arrays, dtype):
+    """Cast on the host, then one batched transfer: `jnp.asarray(a, dtype)` compiles a
+    convert_element_type for every new shape (~10 ms each, most of a first build).
+    Float arrays get `dtype`, integer arrays int32, bool arrays stay bool."""
+    host = []
+    for a in arrays:
+        a = np.asarray(a)
+        if a.dtype == bool:
+            host.append(a)
+        elif np.issubdtype(a.dtype, np.integer):
+            host.append(a.astype(np.int32))
+        else:
+            host.append(a.astype(dtype))
+    return jax.device_put(host)
+
+
+def goal_distances(cx: CellComplex, plan: Plan) -> np.ndarray:
+    """Distances of the goal to its cell's face hyperplanes; raises if it is not
+    strictly inside."""
+    g, goal = plan.goal_cell, plan.goal
+    gd = cx.offsets[g] - cx.normals[g] @ goal
+    if np.any(gd <= 0):
+        raise ValueError(f"goal {goal.tolist()} is not strictly inside its cell {g}")
+    return gd
 
 
 def build_grid(
@@ -147,72 +177,76 @@ def _breakpoints(cx: CellComplex, max_buckets: int, per_axis: int = 64, per_cell
     return out
 
 
-def best_of(geom: FieldGeometry, x, candidates):
-    """The candidate (a `(K,)` int array, -1 = none) that contains x most deeply, or -1."""
-    ok = candidates >= 0
-    safe = jnp.where(ok, candidates, 0)
-    n = geom.normals[safe]  # (K, F, d)
-    viol = jnp.einsum("kfd,d->kf", n, x) - geom.offsets[safe]
-    slack = jnp.max(jnp.where(geom.face_mask[safe], viol, -jnp.inf), axis=1)
-    slack = jnp.where(ok, slack, jnp.inf)
-    k = jnp.argmin(slack)  # first minimum: the lowest cell id among exact ties
-    inside = slack[k] <= geom.locate_tol  # False for NaN coordinates
-    return jnp.where(inside, candidates[k], -1).astype(jnp.int32)
+def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: int):
+    """The padded arrays of `FieldGeometry` that change with the plan (host side):
+    `neighbor (C, F)`, `face_slot (C, F)`, `exit_face (C,)` and `cell_kind (C,)`
+    (intermediate, goal or unreachable; constant cell fields are set by
+    `params.apply_families`)."""
+    C, F = cx.n_cells, int(max_faces)
+    fc, fl = cx.face_cell, cx.face_local
+    neighbor = np.full((C, F), -1, dtype=np.int64)
+    slot = np.zeros((C, F), dtype=np.int64)
+    neighbor[fc, fl] = cx.face_neighbor
+    slot[fc, fl] = face_slot
+    kind = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
+    kind[plan.goal_cell] = CELL_GOAL
+    return neighbor, slot, np.asarray(plan.exit_face), kind
 
 
-def _bucket_row(geom: FieldGeometry, x, below: bool = False):
-    """Row of x's bucket. On a breakpoint grid a coordinate exactly on an edge
-    belongs to the bucket above it, or with `below` to the one below it."""
-    if geom.grid_edges.shape[1]:  # breakpoint grid (static shape): count the edges below x
-        cmp = (x[:, None] > geom.grid_edges) if below else (x[:, None] >= geom.grid_edges)
-        b = jnp.sum(cmp, axis=1).astype(jnp.int32)
-    else:
-        b = jnp.floor((x - geom.grid_lo) * geom.grid_inv_h).astype(jnp.int32)
-    b = jnp.clip(b, 0, geom.grid_shape - 1)
-    return jnp.sum(b * geom.grid_strides)
+def pack_geometry(
+    cx: CellComplex,
+    plan: Plan,
+    face_slot: np.ndarray,
+    *,
+    goal_radius: float | None = None,
+    buckets_per_cell: float = 2.0,
+    grid: dict | None = None,
+    dtype=None,
+) -> tuple[FieldGeometry, float]:
+    """The padded `FieldGeometry` of a complex and plan (host side, not jitted).
 
-
-def locate_point(geom: FieldGeometry, x):
-    """Cell id of one point via the bucket grid (all columns); -1 outside the free space."""
-    row = _bucket_row(geom, x)
-    cand = jnp.concatenate([geom.grid_cells[row], geom.grid_overflow[row]])
-    return best_of(geom, x, cand)
-
-
-def locate_points(geom: FieldGeometry, points):
-    """Cell ids of `points (N, d)`: the primary columns for every point, then the
-    overflow columns only for the points they missed, gathered into fixed-size
-    chunks (a `while_loop` over chunks; typically one). Same answers as
-    `vmap(locate_point)` except that on a face shared by a primary and an
-    overflow candidate the primary one wins."""
-    def primary(x):
-        r = _bucket_row(geom, x)
-        return r, best_of(geom, x, geom.grid_cells[r])
-
-    rows, found = row_map(primary, points)
-    n = points.shape[0]
-    if geom.grid_overflow.shape[1]:
-        miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
-
-        def overflow(p, r):
-            return (row_map(lambda x, rr: best_of(geom, x, geom.grid_overflow[rr]), p, r),)
-
-        (found,) = on_subset(miss, overflow, (points, rows), (found,), size=max(64, n // 16))
-    if geom.grid_edges.shape[1]:
-        # breakpoint grids list a cell only in the buckets its interior meets: a
-        # point exactly on an edge may lie in a cell of the bucket below
-        def below(p):
-            return (row_map(lambda x: best_of(geom, x, geom.grid_cells[_bucket_row(geom, x, True)]), p),)
-
-        tie = (found < 0) & jnp.any(points[:, :, None] == geom.grid_edges[None], axis=(1, 2))
-        (found,) = on_subset(tie, below, (points,), (found,), size=max(64, n // 16))
-    return found
-
-
-def walk_point(geom: FieldGeometry, x, c):
-    """One step of the adjacency walk: the best of cell c and its neighbours, or -1."""
-    c = jnp.asarray(c, jnp.int32)
-    safe = jnp.where(c >= 0, c, 0)
-    cand = jnp.concatenate([safe[None], geom.neighbor[safe]])
-    cand = jnp.where(c >= 0, cand, -1)
-    return best_of(geom, x, cand)
+    `face_slot (E,)`: the parameter row of every face row of the complex (from
+    `params.face_slots`). `goal_radius` (default: half the goal's distance to its
+    cell's faces, at most 5% of the map diameter) is the radius of the ball in
+    which the field decays smoothly to zero at the goal. `grid`: a location grid
+    from `build_grid` to reuse (the same cells), else one is built. Returns the
+    geometry and the goal radius used.
+    """
+    dtype = float_dtype() if dtype is None else dtype
+    n_cells, d = cx.n_cells, cx.dim
+    F = round_faces(cx.face_counts.max())
+    fc, fl = cx.face_cell, cx.face_local
+    normals = np.zeros((n_cells, F, d))
+    offsets = np.ones((n_cells, F))
+    mask = np.zeros((n_cells, F), dtype=bool)
+    weight = np.zeros((n_cells, F))
+    normals[fc, fl] = cx.face_normal
+    offsets[fc, fl] = cx.face_offset
+    mask[fc, fl] = True
+    weight[fc, fl] = 1.0
+    neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F)
+    g, goal = plan.goal_cell, plan.goal
+    gd = goal_distances(cx, plan)
+    weight[g, : len(gd)] = 1.0 / gd
+    bounds = cx.bounds
+    diameter = float(np.linalg.norm(bounds[1] - bounds[0]))
+    if goal_radius is None:
+        goal_radius = min(0.5 * float(gd.min()), 0.05 * diameter)
+    if not (0 < goal_radius <= gd.min()):
+        raise ValueError(
+            f"goal_radius must be in (0, {gd.min():.6g}] (the goal's distance to its cell's "
+            f"faces), got {goal_radius}"
+        )
+    if grid is None:
+        grid = build_grid(cx, buckets_per_cell=buckets_per_cell)
+    scale = float(np.max(np.abs(bounds))) or 1.0
+    tol = 64 * float(np.finfo(dtype).eps) * scale
+    names = ("normals", "offsets", "face_mask", "face_weight", "neighbor", "face_slot",
+             "exit_face", "cell_kind", "goal", "goal_radius", "locate_tol", "grid_lo",
+             "grid_inv_h", "grid_shape", "grid_strides", "grid_cells", "grid_overflow",
+             "grid_edges")
+    host = (normals, offsets, mask, weight, neighbor, slot, exit_face, kind, goal,
+            np.float64(goal_radius), np.float64(tol), grid["lo"], grid["inv_h"], grid["shape"],
+            grid["strides"], grid["cells"], grid["overflow"], grid["edges"])
+    geom = FieldGeometry(**dict(zip(names, to_device(host, dtype))))
+    return geom, float(goal_radius)

@@ -16,8 +16,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from .._errors import DecompositionError
-from ._common import CONVEX_REL_TOL, check_cells, geometry_scale, normalise_zero
+from ..._errors import DecompositionError
+from .common import CONVEX_REL_TOL, check_cells, geometry_scale, normalise_zero
 
 __all__ = ["MERGE_SIN_TOL", "convex_cells", "hertel_mehlhorn", "triangle_cells"]
 

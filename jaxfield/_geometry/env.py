@@ -23,7 +23,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LinearRing, MultiPolygon, Point, Polygon, mapping, shape
 
-from ._errors import (
+from .._errors import (
     EmptyFreeSpaceError,
     EnvironmentError,
     EnvironmentFormatError,

@@ -10,7 +10,7 @@ import numpy as np
 import shapely
 from shapely.geometry import MultiPolygon, Point, Polygon
 
-from .._errors import DecompositionError
+from ..._errors import DecompositionError
 
 __all__ = [
     "CONVEX_REL_TOL",

@@ -19,8 +19,8 @@ from dataclasses import fields
 import numpy as np
 import jax.numpy as jnp
 
-from ._errors import FieldFileError
-from ._types import Field, FieldGeometry, FieldInfo, FieldParams
+from .._errors import FieldFileError
+from .types import Field, FieldGeometry, FieldInfo, FieldParams
 
 __all__ = ["save_field", "load_field", "FORMAT_VERSION"]
 
@@ -99,7 +99,7 @@ def load_field(path) -> Field:
         raise FieldFileError(f"{path}: field file is missing array {e}") from None
     cx = plan = env = None
     if "complex/vertices" in data:
-        from ._complex import CellComplex
+        from .._geometry.complex import CellComplex
 
         if "complex/nd/face_start" in data:
             nd = {k[len("complex/nd/"):]: v for k, v in data.items() if k.startswith("complex/nd/")}
@@ -112,7 +112,7 @@ def load_field(path) -> Field:
             polys = np.split(data["complex/vertices"], np.cumsum(counts)[:-1])
             cx = CellComplex.from_polygons(polys, method=meta.get("complex_method", "custom"), check=False)
     if "plan/successor" in data:
-        from ._plan import Plan
+        from .._plan import Plan
 
         plan = Plan(goal=data["plan/goal"], goal_cell=meta["plan_goal_cell"],
                     successor=data["plan/successor"], exit_face=data["plan/exit_face"],
@@ -120,7 +120,7 @@ def load_field(path) -> Field:
                     method=meta.get("plan_method", "dijkstra"))
     if "environment_geojson" in meta:
         try:
-            from ._env import Environment
+            from .._geometry.env import Environment
 
             env = Environment.from_geojson(meta["environment_geojson"])
         except Exception:  # the field itself is intact; the map is only for plots

@@ -29,8 +29,8 @@ from __future__ import annotations
 import numpy as np
 from shapely.geometry import Polygon
 
-from .._errors import DecompositionError
-from ._common import geometry_scale, normalise_zero
+from ..._errors import DecompositionError
+from .common import geometry_scale, normalise_zero
 
 __all__ = ["SNAP_REL_TOL", "ring_edges", "snap_x", "trapezoid_cells"]
 

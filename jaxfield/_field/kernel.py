@@ -30,7 +30,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._types import CELL_CONSTANT, CELL_GOAL, FieldGeometry, FieldParams
+from .types import CELL_CONSTANT, CELL_GOAL, FieldGeometry, FieldParams
 
 __all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at"]
 

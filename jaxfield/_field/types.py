@@ -171,10 +171,28 @@ class Field:
 
     def with_faces(self, closed=(), opened=()) -> "Field":
         """Close/open faces `(cell, face)` between cells and replan, keeping the
-        decomposition (host side). See `jaxfield._dynamic.with_faces`."""
-        from ._dynamic import with_faces
+        decomposition (host side). See `jaxfield.with_faces`."""
+        return _upper("with_faces")(self, closed=closed, opened=opened)
 
-        return with_faces(self, closed=closed, opened=opened)
+
+# Methods of `Field` implemented by higher layers (changing environments need the
+# plan, the parameters and the checks, which all sit above this module). Those
+# layers register their functions here when they are imported, so this module
+# never imports upwards; `import jaxfield` imports them all.
+_UPPER: dict[str, Any] = {}
+
+
+def register_method(name: str, fn) -> None:
+    """Make `fn` the implementation of `Field.<name>` (called by higher layers)."""
+    _UPPER[name] = fn
+
+
+def _upper(name: str):
+    try:
+        return _UPPER[name]
+    except KeyError:
+        raise RuntimeError(f"Field.{name} is implemented by jaxfield's higher layers; "
+                           "import jaxfield first") from None
 
 
 def float_dtype():

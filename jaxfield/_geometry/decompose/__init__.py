@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._errors import DecompositionError
-from ._common import (
+from ..._errors import DecompositionError
+from .common import (
     CONVEX_REL_TOL,
     GOAL_REL_CLEARANCE,
     add_hole,
@@ -29,8 +29,8 @@ from ._common import (
     goal_point,
     _pt,
 )
-from ._convex import convex_cells, hertel_mehlhorn, triangle_cells
-from ._trapezoid import ring_edges, snap_x, trapezoid_cells
+from .convex import convex_cells, hertel_mehlhorn, triangle_cells
+from .trapezoid import ring_edges, snap_x, trapezoid_cells
 
 __all__ = ["METHODS", "check_cells", "decompose_polygons", "hertel_mehlhorn"]
 

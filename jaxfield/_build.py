@@ -1,0 +1,132 @@
+"""The public pipeline: decompose -> plan -> pack -> parameters (-> certify).
+
+Host side, not jitted. `build_field` sits above everything it orchestrates: the
+geometry (`_geometry`), the plan (`_plan`), the packed arrays and parameters
+(`_field.assemble`, `_field.params`) and, with `strict=True`, the exact checks
+(`_checks.certify`).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from ._checks.certify import CertificationError, certify
+from ._errors import GoalError, PlanError, UnreachableCellsWarning
+from ._field.assemble import pack
+from ._field.params import apply_families
+from ._field.types import Field
+from ._geometry.complex import CellComplex
+from ._geometry.decompose import METHODS, decompose_polygons
+from ._geometry.env import Environment
+from ._plan import make_plan
+
+__all__ = ["decompose", "build_field"]
+
+
+def _free_of(env):
+    return getattr(env, "free", env)
+
+
+def decompose(env, method: str = "convex", *, goal=None) -> CellComplex:
+    """Split the free space into a face-to-face complex of strictly convex cells.
+
+    Host side, not jitted. `env` is an `Environment` (its goal is kept strictly
+    inside one cell) or a shapely (Multi)Polygon. `method`: "convex" (constrained
+    Delaunay triangulation + Hertel-Mehlhorn merging, the default), "triangles"
+    (the triangulation) or "trapezoids" (vertical decomposition, cut to be
+    face-to-face).
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if goal is None:
+        goal = getattr(env, "goal", None)
+    cells = decompose_polygons(_free_of(env), method, goal=goal)
+    return CellComplex.from_polygons(cells, method=method)
+
+
+def build_field(
+    env_or_complex,
+    goal=None,
+    *,
+    method: str = "convex",
+    plan: str = "dijkstra",
+    goal_radius: float | None = None,
+    buckets_per_cell: float = 2.0,
+    face_field="normal",
+    cell_field="exit-centroid",
+    strict: bool = False,
+    field_options: dict | None = None,
+) -> Field:
+    """Build the smooth feedback field of section IV of the main paper.
+
+    Host side, not jitted. `env_or_complex`: an `Environment` (decomposed with
+    `method`) or a ready `CellComplex`. `goal` defaults to the environment's goal.
+    `plan`: "dijkstra" (face-midpoint distances) or "bfs". Cells not connected
+    to the goal are unreachable (NaN field); `field.info.plan.n_unreachable`
+    counts them. Face fields are perpendicular (inward, outward on exit faces),
+    cell fields aim at the exit face's centroid, the goal cell's at the goal.
+
+    Field families (section IV-D; see `jaxfield._field.params`): `face_field` is one of
+    "normal" (default), "toward-exit", "away-from-exit", "centroid", or an
+    `(S, d)` array of face vectors (one per `face_slot` row); `cell_field` is one
+    of "exit-centroid" (default), "exit-point", "beyond-exit", "constant", or a
+    `(C, d)` array of attractors. `field_options` tunes them: `margin` (0.2, the
+    cosine margin the projected face fields keep), `exit_point` (0.25, position
+    along the exit face), `depth` (0.25 cell diameters beyond the exit face),
+    `constant_distance` (100 cell diameters). With `strict=True` the field is
+    certified (`jaxfield.certify`) and a field that breaks a condition raises
+    `CertificationError` listing the violations.
+    """
+    env = None if isinstance(env_or_complex, CellComplex) else env_or_complex
+    if env is not None and not hasattr(env, "free"):  # a bare shapely (Multi)Polygon
+        if goal is None:
+            raise GoalError("no goal: pass goal=(x, y) with a bare polygon")
+        env = Environment(free=env)
+    if goal is None and env is not None:
+        goal = env.goal
+    if goal is None:
+        raise GoalError("no goal: pass goal=(x, y) or give the environment a goal")
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(goal)):
+        raise GoalError(f"goal has non-finite coordinates: {goal.tolist()}")
+    if env is not None and (env.goal is None or not np.array_equal(env.goal, goal)):
+        env = env.with_goal(goal)  # validates the goal against the free space
+    seconds = {}
+    t0 = time.perf_counter()
+    if env is None:
+        cx = env_or_complex
+    else:
+        cx = decompose(env, method, goal=goal)
+    seconds["decompose"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        pl = make_plan(cx, goal, method=plan)
+    except PlanError as e:
+        raise GoalError(str(e)) from None
+    seconds["plan"] = time.perf_counter() - t0
+    if pl.n_unreachable:
+        warnings.warn(
+            f"{pl.n_unreachable} of {cx.n_cells} cells are not connected to the goal's cell; "
+            "the field is NaN there",
+            UnreachableCellsWarning,
+            stacklevel=2,
+        )
+    field = pack(
+        cx,
+        pl,
+        environment=env,
+        goal_radius=goal_radius,
+        buckets_per_cell=buckets_per_cell,
+        build_seconds=seconds,
+    )
+    field = apply_families(field, face_field, cell_field, field_options)
+    if strict:
+        cert = certify(field)
+        if not cert.ok:
+            raise CertificationError(
+                "the field does not carry the guarantee (strict=True):\n" + cert.summary()
+            )
+    return field

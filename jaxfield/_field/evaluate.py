@@ -1,0 +1,130 @@
+"""The jitted evaluators: `evaluate` and `locate`, the documented jit boundary.
+
+Pure functions of `(field, points)`, compiled once per shape and dtype. A field
+type other than the packed `Field` (a CAD field) implements them itself and is
+handed the call (`_foreign`).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .._compact import row_map
+from .kernel import vector_at
+from .locate import locate_points
+from .types import Field
+
+__all__ = ["evaluate", "locate"]
+
+
+def _points(field: Field, points):
+    """Points as an `(N, d)` array of the field's dtype, plus the leading shape."""
+    p = points if isinstance(points, jax.Array) else jnp.asarray(points)
+    d = field.dim
+    if p.ndim == 0 or p.shape[-1] != d:
+        raise ValueError(f"points must have shape (..., {d}), got {tuple(p.shape)}")
+    if not jnp.issubdtype(p.dtype, jnp.floating) and not jnp.issubdtype(p.dtype, jnp.integer):
+        raise ValueError(f"points must be numeric, got dtype {p.dtype}")
+    lead = p.shape[:-1]
+    if p.ndim != 2:
+        p = p.reshape(-1, d)
+    if p.dtype != field.dtype:
+        p = p.astype(field.dtype)
+    return p, lead
+
+
+def _locate_body(field: Field, points):
+    return locate_points(field.geometry, points)
+
+
+def _evaluate_cells_body(field: Field, points, cells):
+    g, prm = field.geometry, field.params
+    return row_map(lambda x, c: vector_at(g, prm, x, c), points, cells)
+
+
+def _evaluate_body(field: Field, points):
+    cells = locate_points(field.geometry, points)
+    return _evaluate_cells_body(field, points, cells)
+
+
+_locate = jax.jit(_locate_body)
+_evaluate_cells = jax.jit(_evaluate_cells_body)
+_evaluate = jax.jit(_evaluate_body)
+
+
+def _foreign(field) -> bool:
+    """True for a field type other than the packed polygonal `Field` (e.g. a CAD
+    field) that implements the public functions itself: it provides
+    `_jf_evaluate(points, cells=, mesh=)`, `_jf_locate(points, mesh=)` and
+    `_jf_rollout(starts, dt, steps, **options)`, and the public `evaluate`,
+    `locate` and `rollout` hand the call over."""
+    return not isinstance(field, Field) and hasattr(field, "_jf_evaluate")
+
+
+def _mesh_for(mesh, *arrays):
+    """The mesh to split over: the one given, or that of an input already split
+    over several devices (NamedSharding); None for the single-device path."""
+    if mesh is not None:
+        return mesh
+    from .._shard import mesh_of
+
+    for a in arrays:
+        m = mesh_of(a)
+        if m is not None:
+            return m
+    return None
+
+
+def locate(field: Field, points, *, mesh=None) -> jax.Array:
+    """Cell id of each point, `(...,)` int32; -1 outside the free space.
+
+    Uses the bucket grid built at packing time (not a scan over cells).
+    Jitted; pure function of `(field, points)`.
+
+    `mesh` (a `jax.sharding.Mesh`, e.g. `jaxfield.make_mesh()`) splits the points
+    over its devices with the field replicated; points already split over several
+    devices (a `NamedSharding`) use their own mesh. Results are identical to the
+    single-device call (see `docs/scale.md`).
+    """
+    if _foreign(field):
+        return field._jf_locate(points, mesh=mesh)
+    p, lead = _points(field, points)
+    m = _mesh_for(mesh, p)
+    if m is None:
+        c = _locate(field, p)
+    else:
+        from .._shard import sharded_call
+
+        c = sharded_call(_locate_body, m, field, (p,))
+    return c.reshape(lead) if len(lead) != 1 else c
+
+
+def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
+    """The field at `points (..., d)`: unit vectors (decaying to 0 at the goal).
+
+    Rows for points outside the free space or in cells not connected to the
+    goal are NaN. `cells` (same leading shape, int) skips point location when the
+    caller knows each point's cell. Jitted; pure function of `(field, points)`.
+
+    `mesh` splits the points over several devices as in `locate`.
+    """
+    if _foreign(field):
+        return field._jf_evaluate(points, cells=cells, mesh=mesh)
+    p, lead = _points(field, points)
+    c = None
+    if cells is not None:
+        c = jnp.asarray(cells, dtype=jnp.int32).reshape(-1)
+        if c.shape[0] != p.shape[0]:
+            raise ValueError(f"cells must have shape {lead}, got {tuple(jnp.shape(cells))}")
+    m = _mesh_for(mesh, p, c)
+    if m is None:
+        v = _evaluate(field, p) if c is None else _evaluate_cells(field, p, c)
+    else:
+        from .._shard import sharded_call
+
+        if c is None:
+            v = sharded_call(_evaluate_body, m, field, (p,))
+        else:
+            v = sharded_call(_evaluate_cells_body, m, field, (p, c))
+    return v.reshape(*lead, field.dim) if len(lead) != 1 else v
