@@ -21,6 +21,7 @@ nav:
   - Wheeled robots: wheeled-robots.md
   - Command line: cli.md
   - API reference: api.md
+  - Architecture (contributors): architecture.md
 
 markdown_extensions:
   - admonition
