@@ -12,16 +12,24 @@ Points on shared faces and vertices therefore get a deterministic cell.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .._compact import on_subset, row_map
 from .types import FieldGeometry
 
-__all__ = ["locate_point", "locate_points", "walk_point", "best_of"]
+__all__ = ["locate_point", "locate_points", "walk_point", "best_of", "best_of_slack"]
 
 
 def best_of(geom: FieldGeometry, x, candidates):
     """The candidate (a `(K,)` int array, -1 = none) that contains x most deeply, or -1."""
+    return best_of_slack(geom, x, candidates)[0]
+
+
+def best_of_slack(geom: FieldGeometry, x, candidates):
+    """`(cell, slack)`: the candidate that contains x most deeply (-1 if none holds it
+    within `locate_tol`) and its slack `max_j (normal_j . x - offset_j)` (< 0 strictly
+    inside)."""
     ok = candidates >= 0
     safe = jnp.where(ok, candidates, 0)
     n = geom.normals[safe]  # (K, F, d)
@@ -30,7 +38,7 @@ def best_of(geom: FieldGeometry, x, candidates):
     slack = jnp.where(ok, slack, jnp.inf)
     k = jnp.argmin(slack)  # first minimum: the lowest cell id among exact ties
     inside = slack[k] <= geom.locate_tol  # False for NaN coordinates
-    return jnp.where(inside, candidates[k], -1).astype(jnp.int32)
+    return jnp.where(inside, candidates[k], -1).astype(jnp.int32), slack[k]
 
 
 def _bucket_row(geom: FieldGeometry, x, below: bool = False):
@@ -60,10 +68,18 @@ def locate_points(geom: FieldGeometry, points):
     overflow candidate the primary one wins."""
     def primary(x):
         r = _bucket_row(geom, x)
-        return r, best_of(geom, x, geom.grid_cells[r])
+        return (r, *best_of_slack(geom, x, geom.grid_cells[r]))
 
-    rows, found = row_map(primary, points)
+    rows, found, slack = row_map(primary, points)
     n = points.shape[0]
+    # a point held only within the tolerance (outside the cell by up to `locate_tol`,
+    # which is ~1e-5 of the map in float32) most likely lies strictly inside a
+    # neighbour across the face it is beyond: give it the most interior of the cell
+    # and its neighbours, so that the field there is the neighbour's, continuous
+    # across the face, not the outside cell's extrapolated across a vertex
+    fuzzy = (found >= 0) & (slack > 0)
+    (found,) = on_subset(fuzzy, lambda p, c: (jax.vmap(walk_point, in_axes=(None, 0, 0))(geom, p, c),),
+                         (points, found), (found,), size=max(64, n // 16))
     if geom.grid_overflow.shape[1]:
         miss = (found < 0) & (geom.grid_overflow[rows, 0] >= 0)
 
