@@ -1,7 +1,12 @@
 """Integration of many trajectories dx/dt = V(x) with cell tracking.
 
 Fixed-step RK4 (or Heun, Euler) in `lax.scan` (with substeps where a step
-would leave the free space, see `_safe_step`). The cell of every stage point is
+jumps a thin cell, see `_refined_step`). With safe stepping (the default) the
+chord from the last saved state to every new state is walked through the
+complex (`segment_free`); a step whose chord would leave the free space is
+replaced by the first of dt/4, dt/16, ... whose chord stays in it (`_shorten`),
+so saved states and the straight segments between them never leave the free
+space. The cell of every stage point is
 found by one step of the adjacency walk from the trajectory's current cell (the
 cell and its neighbours); only the points lost to the walk (a step longer than
 a cell) are located with the bucket grid, and only the suspect trajectories are
@@ -12,6 +17,7 @@ proportion to the rows that need it, not to the batch.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
@@ -21,7 +27,7 @@ from jax.sharding import PartitionSpec as P
 
 from ._field.kernel import slack_at, vector_at
 from ._compact import on_subset, on_subset_once, row_map
-from ._field.locate import locate_points, walk_point
+from ._field.locate import locate_points, segment_free, walk_point
 from ._field.types import Field
 
 __all__ = ["Rollout", "rollout"]
@@ -40,6 +46,9 @@ class Rollout:
         steps_to_goal: `(N,)` int32 first step (in integration steps) at which it was
             within `goal_tol`; -1 if never.
         dt: `()` the step size.
+        shortened: `(N,)` int32 steps that safe stepping shortened (a step of less
+            than `dt`, or a pause, so that the chord from the last saved state stays
+            in the free space); None when the rollout did not use safe stepping.
     """
 
     positions: jax.Array
@@ -47,6 +56,7 @@ class Rollout:
     reached: jax.Array
     steps_to_goal: jax.Array
     dt: jax.Array
+    shortened: jax.Array | None = None
 
     @property
     def times(self):
@@ -147,13 +157,14 @@ def _substeps(geom, params, x, c, dt, n, method=_rk4, compact=True):
     return jax.lax.fori_loop(0, n, body_h, (x, c, jnp.ones(c.shape, bool)))
 
 
-def _safe_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact=True):
+def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact=True):
     """One step of dt; trajectories whose step is suspect (left the free space,
     or jumped past the neighbours of the current cell - a step too long for a thin
     cell or a sharp corner) are redone with 8, 64, then 512 substeps (cells thinner
     than dt/512 can still stall a trajectory: it is then not `reached`). Each retry runs
     on the suspect rows only (`on_subset`), so it costs nothing unless some
-    trajectory needs it. A substep that would leave the free space is not taken."""
+    trajectory needs it. A substep that would leave the free space is not taken.
+    The substeps keep the step's time but not its chord: `_safe_step` checks that."""
     # tracking is compacted in both modes (it carries no gradient, see `_track`);
     # `compact` decides whether the substep retries (which do) are
     x1, c1, ok = method(geom, params, x, c, dt, True)
@@ -187,6 +198,42 @@ def _safe_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact
     return x1, c1
 
 
+#: the shortened steps tried, as fractions of dt (then: stay put for this step)
+SHORTEN = (4, 16, 64, 256)
+
+
+def _chords_free(geom, a, ca, b, cb):
+    return jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0))(geom, a, ca, b, cb)
+
+
+def _shorten(geom, params, x, c, a, ca, dt, method, levels=SHORTEN):
+    """The first single step of dt/4, dt/16, ... (`levels`) from x whose chord from
+    the anchor `a` (in cell `ca`) is free; rows where none is stay at x. A step of h
+    moves at most h (|V| <= 1), so with the anchor at x (every state saved) a short
+    enough step always stays in x's cell and is taken."""
+    fr = jnp.asarray(levels, x.dtype)
+
+    def level(i, state):  # a fori_loop with static bounds: a scan, differentiable
+        x1, c1, done = state
+        xs, cs, _ = method(geom, params, x, c, dt / fr[i], False)
+        take = ~done & jnp.all(jnp.isfinite(xs), axis=1) & _chords_free(geom, a, ca, xs, cs)
+        return jnp.where(take[:, None], xs, x1), jnp.where(take, cs, c1), done | take
+
+    x1, c1, _ = jax.lax.fori_loop(0, len(levels), level, (x, c, jnp.zeros(c.shape, bool)))
+    return x1, c1
+
+
+def _safe_step(geom, params, x, c, a, ca, dt, refine, method, compact=True):
+    """`_refined_step`, then safe stepping: rows whose chord from the anchor (the last
+    saved state `a`, in cell `ca`) to the new state leaves the free space are
+    shortened (`_shorten`, on those rows only). Returns `(x1, c1, shortened)`."""
+    x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, compact=compact)
+    bad = (c >= 0) & ~_chords_free(geom, a, ca, x1, c1)
+    redo = lambda xb, cb, ab, cab: _shorten(geom, params, xb, cb, ab, cab, dt, method)  # noqa: E731
+    x1, c1 = on_subset(bad, redo, (x, c, a, ca), (x1, c1), compact)
+    return x1, c1, bad
+
+
 def _active_pass(n: int) -> int:
     """Rows per pass over the still-moving trajectories (static): an eighth of
     the batch, so that once most have arrived a step costs a pass or two."""
@@ -194,10 +241,11 @@ def _active_pass(n: int) -> int:
 
 
 def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_done,
-                  integrator="rk4", summary_only=False, refine=(8, 64, 512)):
+                  integrator="rk4", summary_only=False, refine=(8, 64, 512), safe=True):
     """The rollout of one batch (not jitted here: `_rollout` jits it, the sharded
     path runs it per device under `shard_map`). `refine`: the substep counts of
-    the retries of a suspect step (see `_safe_step`)."""
+    the retries of a suspect step (see `_refined_step`); `safe`: safe stepping
+    (`_safe_step`), the chords walked from the last saved state."""
     geom, params = field.geometry, field.params
     method = INTEGRATORS[integrator]
     c0 = locate_points(geom, starts)
@@ -210,38 +258,53 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
     compact = bool(stop_when_done)
     n = starts.shape[0]
 
+    def advance(x, c, a, ca):
+        if safe:
+            return _safe_step(geom, params, x, c, a, ca, dt, refine, method, compact)
+        x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, compact=compact)
+        return x1, c1, jnp.zeros(c.shape, bool)
+
     def step(carry, k):
-        x, c, reached, hit = carry
+        x, c, reached, hit, (a, ca, short) = carry
+        # the anchor of the chord checks: the last saved state (saved before step k
+        # when k is a multiple of save_every)
+        new_chunk = (k % save_every) == 0
+        a = jnp.where(new_chunk, x, a)
+        ca = jnp.where(new_chunk, c, ca)
         if compact:
             moving = ~reached & (c >= 0)
-            x_new, c_new = on_subset(
-                moving,
-                lambda xb, cb: _safe_step(geom, params, xb, cb, dt, refine, method=method),
-                (x, c), (x, c), size=_active_pass(n))
+            x_new, c_new, cut = on_subset(moving, advance, (x, c, a, ca),
+                                          (x, c, jnp.zeros(c.shape, bool)), size=_active_pass(n))
             # a trajectory outside every cell has no field: NaN, as a full step gives
             x_new = jnp.where((~reached & (c < 0))[:, None], jnp.nan, x_new)
         else:
-            x_new, c_new = _safe_step(geom, params, x, c, dt, refine, method=method, compact=False)
+            x_new, c_new, cut = advance(x, c, a, ca)
             x_new = jnp.where(reached[:, None], x, x_new)
             c_new = jnp.where(reached, c, c_new)
+            cut = cut & ~reached
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
-        return (x_new, c_new, reached | now, hit), None
+        short = short + cut.astype(jnp.int32)
+        return (x_new, c_new, reached | now, hit, (a, ca, short)), None
 
     if not compact:
         # reverse mode keeps only each step's carry and recomputes the step's
         # internals on the way back: memory O(steps * N * d), not O(steps * stages)
         step = jax.checkpoint(step)
 
-    return drive(step, (starts, c0, reached0, hit0), dt, steps=steps, save_every=save_every,
-                 stop_when_done=stop_when_done, summary_only=summary_only)
+    aux = (starts, c0, jnp.zeros(n, jnp.int32))
+    out = drive(step, (starts, c0, reached0, hit0, aux), dt, steps=steps, save_every=save_every,
+                stop_when_done=stop_when_done, summary_only=summary_only)
+    return out if safe else dataclasses.replace(out, shortened=None)
 
 
 def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
     """The time loop of a rollout, shared by polygonal and CAD fields.
 
-    `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit)` by one
-    integration step (k the step index). Every `save_every`-th state is kept (or
+    `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit, aux)` by
+    one integration step (k the step index); `aux` is the step's own state, and
+    when it is a tuple its last entry counts each trajectory's shortened steps
+    (`Rollout.shortened`). Every `save_every`-th state is kept (or
     only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
     every trajectory has reached the goal or left the free space (later rows repeat
     the last state), otherwise fixed-length scans (reverse-differentiable)."""
@@ -271,7 +334,7 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
             _, carry = jax.lax.while_loop(more, body, (jnp.int32(0), carry0))
         positions = jnp.stack([starts, carry[0]], axis=1)
         cells = jnp.stack([c0, carry[1]], axis=1)
-        return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, starts.dtype))
+        return _result(positions, cells, carry, dt)
     if not stop_when_done:
         carry, (xs, cs) = jax.lax.scan(
             chunk, carry0, jnp.arange(n_saved, dtype=jnp.int32) * save_every
@@ -297,16 +360,22 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
         cs = jnp.where(later, carry[1][None], cs)
     positions = jnp.concatenate([starts[None], xs], axis=0).swapaxes(0, 1)
     cells = jnp.concatenate([c0[None], cs], axis=0).swapaxes(0, 1)
-    return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, starts.dtype))
+    return _result(positions, cells, carry, dt)
 
 
-_STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only")
+def _result(positions, cells, carry, dt):
+    aux = carry[4]
+    short = aux[-1] if isinstance(aux, tuple) and aux else None
+    return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, positions.dtype), short)
+
+
+_STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only", "safe")
 _rollout = jax.jit(_rollout_body, static_argnames=_STATIC)
 
 
 def _rollout_specs(spec):
     """shard_map output specs of a Rollout: everything split but the scalar dt."""
-    return Rollout(spec, spec, spec, spec, P())
+    return Rollout(spec, spec, spec, spec, P(), spec)
 
 
 def _concat(parts, n):
@@ -318,6 +387,7 @@ def _concat(parts, n):
         cat(*[r.reached for r in parts]),
         cat(*[r.steps_to_goal for r in parts]),
         parts[0].dt,
+        None if parts[0].shortened is None else cat(*[r.shortened for r in parts]),
     )
 
 
@@ -335,6 +405,7 @@ def rollout(
     chunk_size: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     mesh=None,
+    safe: bool = True,
 ) -> Rollout:
     """Integrate dx/dt = V(x) from each of `starts (N, d)` for `steps` steps of `dt`.
 
@@ -363,6 +434,18 @@ def rollout(
     * `mesh`: split the starts over the devices of a `jax.sharding.Mesh` (field
       replicated); starts already split over several devices use their own mesh.
       Results are identical to the single-device run (see `docs/scale.md`).
+
+    Safe stepping (`safe=True`, the default): the straight chord from the last
+    saved state to each new state is walked through the cell complex, and a step
+    whose chord would leave the free space (cutting an obstacle corner, say) is
+    replaced by the first of dt/4, dt/16, dt/64, dt/256 whose chord stays in it,
+    or, failing those, the trajectory waits for this step. So every saved state
+    *and every straight segment between consecutive saved states* lies in the
+    free space (exact in any dimension). A shortened step advances less than dt
+    in time: `Rollout.shortened` counts them per trajectory (the saved states are
+    then not evenly spaced in time; `steps_to_goal * dt` over-counts the time).
+    `safe=False` gives plain fixed steps (the chord between saved states may then
+    cut a corner the integral curve goes around).
     """
     from ._field.evaluate import _foreign, _mesh_for, _points
 
@@ -370,7 +453,7 @@ def rollout(
         return field._jf_rollout(starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
                                  stop_when_done=stop_when_done, integrator=integrator,
                                  summary_only=summary_only, chunk_size=chunk_size,
-                                 progress=progress, mesh=mesh)
+                                 progress=progress, mesh=mesh, safe=safe)
     if steps < 0 or save_every < 1 or steps % save_every:
         raise ValueError(
             f"steps ({steps}) must be >= 0 and a multiple of save_every ({save_every}) >= 1"
@@ -389,7 +472,7 @@ def rollout(
     dtype = field.dtype
     dt_a, tol_a = jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype)
     static = dict(steps=steps, save_every=save_every, stop_when_done=bool(stop_when_done),
-                  integrator=integrator, summary_only=bool(summary_only))
+                  integrator=integrator, summary_only=bool(summary_only), safe=bool(safe))
     m = _mesh_for(mesh, x)
 
     def run(batch):

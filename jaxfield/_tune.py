@@ -311,8 +311,11 @@ def _loss_of(field, par, dt, tol, z, starts, *, fn, horizon, integrator):
     # one retry level (8 substeps) for a step that jumps a thin cell: a deeper one
     # would cost every step it triggers several times the step itself, in both
     # passes; a row that is still suspect stays put for that step
+    # plain stepping (safe=False): the loss sees the integral curve; safe stepping's
+    # shortened steps are for what users receive, and would cost a batch-wide
+    # retry pass in this uncompacted, differentiated scan
     r = _rollout_body(f, starts, dt, tol, steps=horizon, save_every=1, stop_when_done=False,
-                      integrator=integrator, refine=(8,))
+                      integrator=integrator, refine=(8,), safe=False)
     return fn(r, f)
 
 

@@ -18,7 +18,8 @@ import jax.numpy as jnp
 from .._compact import on_subset, row_map
 from .types import FieldGeometry
 
-__all__ = ["locate_point", "locate_points", "walk_point", "best_of", "best_of_slack"]
+__all__ = ["locate_point", "locate_points", "walk_point", "best_of", "best_of_slack",
+           "segment_free", "SEGMENT_CELLS"]
 
 
 def best_of(geom: FieldGeometry, x, candidates):
@@ -105,3 +106,49 @@ def walk_point(geom: FieldGeometry, x, c):
     cand = jnp.concatenate([safe[None], geom.neighbor[safe]])
     cand = jnp.where(c >= 0, cand, -1)
     return best_of(geom, x, cand)
+
+
+#: cells a chord may cross before `segment_free` gives up (and calls it not free)
+SEGMENT_CELLS = 8
+
+
+def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CELLS):
+    """Whether the straight segment from `a` (in cell `ca`) to `b` (in cell `cb`)
+    lies in the free space, by walking it through the complex (one point).
+
+    From `ca`, the segment leaves each convex cell through the face of smallest
+    exit parameter `t = (offset - normal . a) / (normal . (b - a))`; a face with no
+    cell across it (free-space boundary, or a closed door) before `t = 1` means the
+    segment leaves the free space. Exact in any dimension (a segment between two
+    points of one convex cell stays in it); a segment through more than
+    `max_cells` cells, or with an endpoint outside the free space, counts as not
+    free. Where the segment passes exactly through a vertex the face of the
+    lowest index among the tied ones is taken (conservative at the free space's
+    corners)."""
+    # a cell id carries no gradient; nor does this yes/no answer
+    a, b = jax.lax.stop_gradient(a), jax.lax.stop_gradient(b)
+    ok_ends = (ca >= 0) & (cb >= 0) & jnp.all(jnp.isfinite(a)) & jnp.all(jnp.isfinite(b))
+    u = jnp.where(ok_ends, b - a, 0.0)
+    big = jnp.asarray(jnp.inf, a.dtype)
+
+    def cond(state):
+        cur, k, done, _ = state
+        return ~done & (k < max_cells)
+
+    def body(state):
+        cur, k, _, _ = state
+        safe = jnp.maximum(cur, 0)
+        n, o, m = geom.normals[safe], geom.offsets[safe], geom.face_mask[safe]
+        du = n @ u
+        room = o - n @ a
+        out = m & (du > 0)
+        t = jnp.where(out, room / jnp.where(out, du, 1.0), big)
+        j = jnp.argmin(t)
+        ends_here = (cur == cb) | (t[j] >= 1)
+        nxt = geom.neighbor[safe, j]
+        blocked = ~ends_here & (nxt < 0)
+        return jnp.where(ends_here | blocked, cur, nxt), k + 1, ends_here | blocked, ends_here
+
+    init = (jnp.where(ok_ends, ca, -1).astype(jnp.int32), jnp.int32(0), ~ok_ends, jnp.bool_(False))
+    _, _, _, free = jax.lax.while_loop(cond, body, init)
+    return free & ok_ends

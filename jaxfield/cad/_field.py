@@ -125,11 +125,11 @@ class _CADFieldAPI:
 
     def _jf_rollout(self, starts, dt, steps, *, goal_tol=None, save_every=1,
                     stop_when_done=True, integrator="rk4", summary_only=False,
-                    chunk_size=None, progress=None, mesh=None):
+                    chunk_size=None, progress=None, mesh=None, safe=True):
         return rollout(self, starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
                        stop_when_done=stop_when_done, integrator=integrator,
                        summary_only=summary_only, chunk_size=chunk_size, progress=progress,
-                       mesh=mesh)
+                       mesh=mesh, safe=safe)
 
 
 @jax.tree_util.register_dataclass
@@ -662,16 +662,16 @@ def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, me
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
 
     def step(carry, k):
-        x, c, reached, hit = carry
+        x, c, reached, hit, aux = carry
         xn, cn = _step(f, x, c, dt, method)
         frozen = reached | (c < 0)
         xn = jnp.where(frozen[:, None], x, xn)
         cn = jnp.where(frozen, c, cn)
         now = (jnp.linalg.norm(xn - f.goal, axis=1) <= goal_tol) & (cn >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
-        return (xn, cn, reached | now, hit), None
+        return (xn, cn, reached | now, hit, aux), None
 
-    return drive(step, (starts, c0, reached0, hit0), dt, steps=steps, save_every=save_every,
+    return drive(step, (starts, c0, reached0, hit0, ()), dt, steps=steps, save_every=save_every,
                  stop_when_done=stop_when_done, summary_only=summary_only)
 
 
@@ -681,7 +681,7 @@ _rollout_jit = jax.jit(_rollout_impl, static_argnames=(
 
 def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_every=1,
             stop_when_done=True, integrator="rk4", summary_only=False, chunk_size=None,
-            progress=None, mesh=None) -> Rollout:
+            progress=None, mesh=None, safe=True) -> Rollout:
     """Integrate dx/dt = V(x) from `starts (N, d)` (a 2-D `CADField` or a 3-D
     `CADField3`); the same options and `Rollout` as `jaxfield.rollout`, `mesh`
     included (the starts split over its devices, the field replicated). Jitted."""
