@@ -30,6 +30,14 @@ from ._geometry.env import (
     example_environment as example_environment,
     load_environment as load_environment,
 )
+from ._geometry.occupancy import (
+    OccupancyGrid as OccupancyGrid,
+    Scenarios as Scenarios,
+    load_occupancy_grid as load_occupancy_grid,
+    load_scenarios as load_scenarios,
+    read_movingai_map as read_movingai_map,
+    read_ros_map as read_ros_map,
+)
 from ._geometry.complex import CellComplex as CellComplex
 from ._geometry.decompose.nd import (
     decompose_arrangement as decompose_arrangement,

@@ -348,10 +348,14 @@ def _cmd_build(args) -> int:
     import jaxfield as jf
 
     out = _parent_ok(args.out)
+    grid_options = {}
+    if args.simplify:
+        grid_options["simplify"] = args.simplify
+    if args.resolution is not None:
+        grid_options["resolution"] = args.resolution
     with _stage(f"loading {args.env}"):
-        env = jf.load_environment(args.env)
-    if args.goal is not None:
-        env = env.with_goal(args.goal)
+        # the goal goes to the loader: on a grid map it picks the free component kept
+        env = jf.load_environment(args.env, goal=args.goal, **grid_options)
     if env.goal is None:
         raise jf.GoalError(f"{args.env} has no goal feature: pass --goal X Y")
     if args.radius:
@@ -631,11 +635,18 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--dpi", type=_count(10), default=110, help="figure resolution (default 110)")
     d.set_defaults(func=_cmd_demo)
 
-    b = sub.add_parser("build", help="build a field from a GeoJSON/WKT map and save it (.npz)")
-    b.add_argument("env", metavar="MAP", help="map file (.geojson, .json or .wkt)")
+    b = sub.add_parser("build", help="build a field from a map (GeoJSON, WKT, ROS .yaml, "
+                       "MovingAI .map) and save it (.npz)")
+    b.add_argument("env", metavar="MAP",
+                   help="map file (.geojson, .json, .wkt, ROS map_server .yaml or MovingAI .map)")
     b.add_argument("--goal", type=float, nargs=2, metavar=("X", "Y"),
                    help="goal (default: the map's)")
     b.add_argument("--radius", type=float, default=0.0, help="robot radius: inflate the obstacles")
+    b.add_argument("--simplify", type=float, default=0.0, metavar="M",
+                   help="grid maps: simplify the outline by M metres, only shrinking the free "
+                        "space (default 0: exact cell edges)")
+    b.add_argument("--resolution", type=_positive_float, default=None, metavar="R",
+                   help="MovingAI .map: metres per cell (default 1)")
     b.add_argument("--method", choices=("convex", "triangles", "trapezoids"), default="convex")
     b.add_argument("--plan", choices=("dijkstra", "bfs"), default="dijkstra")
     b.add_argument("--out", required=True, help="field file to write (.npz)")

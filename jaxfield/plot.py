@@ -29,6 +29,7 @@ import numpy as np
 __all__ = [
     "plot_cells",
     "plot_obstacles",
+    "plot_grid",
     "plot_field",
     "plot_trajectories",
     "plot_goal",
@@ -127,11 +128,12 @@ def _limits(ax, bounds, pad=0.02):
     ax.set_aspect("equal")
 
 
-def plot_obstacles(ax, env, *, color: str = OBSTACLE, bounds=None):
+def plot_obstacles(ax, env, *, color: str = OBSTACLE, bounds=None, alpha: float = 1.0):
     """Fill everything of the bounding box that is not free space (walls, obstacles) dark.
 
     `env`: an `Environment`, a `Field` (its environment, else the union of its cells)
-    or a shapely (Multi)Polygon. Returns the `PathPatch`.
+    or a shapely (Multi)Polygon. `alpha` < 1 lets an underlay (`plot_grid`) show
+    through. Returns the `PathPatch`.
     """
     import shapely
     from matplotlib.patches import PathPatch
@@ -145,11 +147,66 @@ def plot_obstacles(ax, env, *, color: str = OBSTACLE, bounds=None):
     solid = shapely.box(xmin - m, ymin - m, xmax + m, ymax + m).difference(free)
     polys = [g for g in getattr(solid, "geoms", [solid]) if g.geom_type == "Polygon"]
     patch = PathPatch(
-        _polygon_path(polys), facecolor=color, edgecolor=color, linewidth=0.6, zorder=3
+        _polygon_path(polys), facecolor=color, edgecolor=color, linewidth=0.6, zorder=3,
+        alpha=alpha,
     )
     ax.add_patch(patch)
     _limits(ax, np.array([[xmin, ymin], [xmax, ymax]]), pad=0.0)
     return patch
+
+
+def _occupancy_grid(obj: Any):
+    """The `OccupancyGrid` of a grid, an Environment or a Field, or None."""
+    if hasattr(obj, "free_space") and hasattr(obj, "values"):
+        return obj
+    env = obj
+    info = getattr(obj, "info", None)
+    if info is not None:
+        env = info.environment
+    return getattr(env, "grid", None)
+
+
+def plot_grid(
+    ax,
+    obj,
+    *,
+    free_color: str = "#ffffff",
+    occupied_color: str = "#1b1d20",
+    unknown_color: str = "#9aa7b8",
+    zorder: float = 0.0,
+    alpha: float = 1.0,
+):
+    """Draw an occupancy grid as an image in world coordinates (an underlay).
+
+    `obj`: an [`OccupancyGrid`][jaxfield.OccupancyGrid], or an `Environment` /
+    `Field` built from one (`Environment.from_occupancy`, a `.yaml` / `.map` file;
+    a saved field keeps its grid). Free cells are `free_color`, occupied cells
+    `occupied_color`, unknown cells `unknown_color`, and cells between (ROS `scale`
+    mode values 1..99) are mixed from the free and occupied colours. The image is
+    placed by the grid's resolution and origin, rotated by its yaw. Returns the
+    `AxesImage`; raises `ValueError` if `obj` carries no grid.
+    """
+    from matplotlib.colors import to_rgb
+    from matplotlib.transforms import Affine2D
+
+    grid = _occupancy_grid(obj)
+    if grid is None:
+        raise ValueError(f"{type(obj).__name__} carries no occupancy grid to draw")
+    vals = np.asarray(grid.values, dtype=np.float64)
+    t = np.clip(vals / 100.0, 0.0, 1.0)[..., None]
+    rgb = (1.0 - t) * np.asarray(to_rgb(free_color)) + t * np.asarray(to_rgb(occupied_color))
+    rgb[vals < 0] = to_rgb(unknown_color)
+    # a cell that is not free stays dark even if its value rounds to 0 (scale mode)
+    rgb[(vals == 0) & ~np.asarray(grid.free)] = to_rgb(unknown_color)
+    h, w = grid.shape
+    x0, y0, yaw = grid.origin
+    r = grid.resolution
+    im = ax.imshow(rgb, extent=(0.0, w * r, 0.0, h * r), origin="upper",
+                   interpolation="nearest", zorder=zorder, alpha=alpha)
+    im.set_transform(Affine2D().rotate(yaw).translate(x0, y0) + ax.transData)
+    (lo, hi) = grid.extent
+    ax.update_datalim([lo, hi])
+    return im
 
 
 def plot_cells(
@@ -328,8 +385,11 @@ def figure(
 
     Left: obstacles, cells (exit faces highlighted, goal cell tinted), the
     trajectories of `rollout` if given, and the goal star. Right: obstacles and the
-    field's streamlines over faint cell edges. Save with `save_figure(fig, path)`
-    or `fig.savefig`.
+    field's streamlines over faint cell edges. A field built from an occupancy grid
+    (its environment keeps the grid, also through `save_field` / `load_field`) is
+    drawn over the grid (`plot_grid`), with translucent obstacles so occupied,
+    unknown and left-out cells stay distinguishable. Save with
+    `save_figure(fig, path)` or `fig.savefig`.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -342,9 +402,15 @@ def figure(
     FigureCanvasAgg(fig)
     fig.set_layout_engine("constrained")
     left, right = fig.subplots(1, 2)
+    grid = _occupancy_grid(field)
+    # over a grid underlay the obstacles are translucent: occupied and unknown cells
+    # (and free cells the environment left out) stay distinguishable
+    shade = 1.0 if grid is None else 0.35
 
+    if grid is not None:
+        plot_grid(left, grid)
     plot_cells(left, field)
-    plot_obstacles(left, field, bounds=bounds)
+    plot_obstacles(left, field, bounds=bounds, alpha=shade)
     if rollout is not None:
         plot_trajectories(left, rollout)
         n = int(np.asarray(rollout.positions).shape[0])
@@ -357,6 +423,8 @@ def figure(
         left.set_title(f"{cx.n_cells} cells and exit faces", fontsize=10)
     plot_goal(left, goal)
 
+    if grid is not None:
+        plot_grid(right, grid)
     plot_cells(right, field, fill=False, edge_color="#c5cfdc", exit_color="#c5cfdc", linewidth=0.4)
     if plan is not None and not np.all(plan.reachable):  # NaN there: say so in grey
         from matplotlib.collections import PolyCollection
@@ -364,7 +432,7 @@ def figure(
         grey = [np.asarray(cx.vertices[c]) for c in np.flatnonzero(~np.asarray(plan.reachable))]
         right.add_collection(PolyCollection(grey, facecolors=UNREACHABLE_FACE, edgecolors="none"))
     plot_field(right, field, density=density, resolution=resolution)
-    plot_obstacles(right, field, bounds=bounds)
+    plot_obstacles(right, field, bounds=bounds, alpha=shade)
     plot_goal(right, goal)
     right.set_title("feedback vector field (streamlines)", fontsize=10)
 

@@ -4,9 +4,10 @@ Everything in this module runs on the **host** (numpy + shapely). Nothing here i
 jitted or traced: the environment decides the geometry once, and the later
 stages (decomposition, packing) turn it into fixed-shape arrays for JAX.
 
-Maps are read from GeoJSON (`.geojson`/`.json`) or WKT (`.wkt`) files with
-[`load_environment`][jaxfield.load_environment]; one example map ships with the
-package ([`example_environment`][jaxfield.example_environment]).
+Maps are read from GeoJSON (`.geojson`/`.json`) or WKT (`.wkt`) files, and from
+occupancy grids (ROS map_server `.yaml` + image, MovingAI `.map`; see
+`occupancy.py`) with [`load_environment`][jaxfield.load_environment]; one example
+map ships with the package ([`example_environment`][jaxfield.example_environment]).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from .._errors import (
     SelfIntersectionError,
     StartError,
 )
+from .occupancy import GRID_SUFFIXES, OccupancyGrid, load_occupancy_grid
 
 __all__ = ["Environment", "load_environment", "example_environment"]
 
@@ -273,6 +275,9 @@ class Environment:
     - `free`: the free space, a shapely `Polygon` or `MultiPolygon` (holes are obstacles).
     - `goal`: `(x, y)` strictly inside the free space, or `None`.
     - `starts`: `(N, 2)` array-like of start points, or `None`.
+    - `grid`: the [`OccupancyGrid`][jaxfield.OccupancyGrid] the free space was made
+      from, or `None` (kept for plots and saved with the field; see
+      [`from_occupancy`][jaxfield.Environment.from_occupancy]).
 
     **Validation** (each error names the problem and where it is):
 
@@ -299,14 +304,20 @@ class Environment:
     - `starts`: `np.ndarray` of shape `(N, 2)` (float64) or `None`;
     - `bounds`: `[[xmin, ymin], [xmax, ymax]]`; `diameter`: length of its diagonal;
     - `dim`: always 2; `tol`: the length tolerance `1e-9 * diameter`;
-    - `components`: tuple of the connected components (Polygons) of `free`.
+    - `components`: tuple of the connected components (Polygons) of `free`;
+    - `grid`: the occupancy grid or `None`.
     """
 
     free: Polygon | MultiPolygon
     goal: np.ndarray | None = None
     starts: np.ndarray | None = None
+    grid: OccupancyGrid | None = None
 
     def __post_init__(self) -> None:
+        if self.grid is not None and not isinstance(self.grid, OccupancyGrid):
+            raise EnvironmentError(
+                f"grid must be an OccupancyGrid or None, got {type(self.grid).__name__}"
+            )
         free = self.free
         if not isinstance(free, (Polygon, MultiPolygon)):
             raise InvalidGeometryError(
@@ -401,9 +412,10 @@ class Environment:
         nv = int(shapely.get_num_coordinates(self.free))
         goal = None if self.goal is None else _fmt(self.goal)
         ns = 0 if self.starts is None else len(self.starts)
+        grid = "" if self.grid is None else f", grid {self.grid.shape[0]} x {self.grid.shape[1]}"
         return (
             f"Environment({n} component(s), {nv} vertices, area={self.free.area:.6g}, "
-            f"goal={goal}, {ns} start(s))"
+            f"goal={goal}, {ns} start(s){grid})"
         )
 
     # ----------------------------------------------------------------------------------
@@ -449,11 +461,11 @@ class Environment:
 
     def with_goal(self, goal: Any) -> Environment:
         """A new environment with this free space and `goal` (validated again)."""
-        return Environment(self.free, goal, self.starts)
+        return Environment(self.free, goal, self.starts, self.grid)
 
     def with_starts(self, starts: Any) -> Environment:
         """A new environment with this free space and goal and `starts` (validated again)."""
-        return Environment(self.free, self.goal, starts)
+        return Environment(self.free, self.goal, starts, self.grid)
 
     def inflate(self, radius: float, *, quad_segs: int = 8) -> Environment:
         """The configuration space of a disc robot of `radius`: the free space eroded by it.
@@ -531,7 +543,7 @@ class Environment:
                         f"start {i} {_fmt(starts[i])}: inflating by radius {radius:g} "
                         "separates it from the goal's component"
                     )
-        return Environment(base.free, goal, starts)
+        return Environment(base.free, goal, starts, self.grid)
 
     def _erode(self, radius: float, r_eff: float, quad_segs: int) -> Environment:
         """The cleaned free space eroded by `r_eff` (no goal or starts). Host side."""
@@ -595,7 +607,10 @@ class Environment:
                     "geometry": {"type": "MultiPoint", "coordinates": self.starts.tolist()},
                 }
             )
-        return {"type": "FeatureCollection", "features": feats}
+        out = {"type": "FeatureCollection", "features": feats}
+        if self.grid is not None:  # a foreign member: GeoJSON readers ignore it
+            out["occupancy_grid"] = self.grid.to_json()
+        return out
 
     @classmethod
     def from_geojson(cls, obj: dict, *, source: str = "GeoJSON") -> Environment:
@@ -604,6 +619,55 @@ class Environment:
         Host side, not jitted.
         """
         return _from_geojson(obj, source)
+
+    @classmethod
+    def from_occupancy(
+        cls,
+        grid: Any,
+        resolution: float = 1.0,
+        origin: Sequence[float] = (0.0, 0.0, 0.0),
+        *,
+        goal: Any = None,
+        starts: Any = None,
+        simplify: float = 0.0,
+        components: str = "auto",
+        free_thresh: float = 0.25,
+    ) -> Environment:
+        """An environment whose free space is the free cells of an occupancy grid.
+
+        `grid`: an [`OccupancyGrid`][jaxfield.OccupancyGrid] (then `resolution`,
+        `origin` and `free_thresh` must be left at their defaults), a bool array
+        (`True` = occupied) or an integer array of ROS OccupancyGrid values (-1
+        unknown, 0..100; free below `100 * free_thresh`), in image order: row 0 is
+        the **top** row. `resolution` is metres per cell, `origin` `(x, y, yaw)`
+        the world pose of the lower-left corner of the lower-left cell (as in ROS).
+
+        The free space is exactly the interior of the union of the free cells
+        (conservative: no point of a blocked or unknown cell is inside), straight
+        runs of cell edges are single edges, and `components="auto"` keeps the
+        goal's 4-connected component when `goal` is given, else the largest
+        (`"largest"`, `"all"`). `simplify` (metres) simplifies the boundary while
+        only shrinking the free space (see
+        [`OccupancyGrid.free_space`][jaxfield.OccupancyGrid.free_space]).
+        Host side, not jitted.
+
+        **Raises** `EmptyFreeSpaceError` (no free cell), `GoalError` (goal outside
+        the grid or in an obstacle), `EnvironmentError` (bad array or placement).
+        """
+        if isinstance(grid, OccupancyGrid):
+            if (tuple(origin) != (0.0, 0.0, 0.0) and tuple(origin) != (0.0, 0.0)) or (
+                resolution != 1.0 or free_thresh != 0.25
+            ):
+                raise EnvironmentError(
+                    "from_occupancy: an OccupancyGrid carries its own resolution and origin; "
+                    "leave resolution, origin and free_thresh at their defaults"
+                )
+            og = grid
+        else:
+            og = OccupancyGrid.from_array(grid, resolution, origin, free_thresh=free_thresh)
+        where = og.source or "occupancy grid"
+        free = og.free_space(goal=goal, components=components, simplify=simplify, where=where)
+        return cls(free, goal, starts, og)
 
 
 # --------------------------------------------------------------------------------------
@@ -739,34 +803,77 @@ def _from_geojson(obj: Any, source: str) -> Environment:
     free = MultiPolygon(polys) if len(polys) > 1 else polys[0]
     goal = goals[0][1] if goals else None
     st = np.concatenate(starts, axis=0) if starts else None
-    return Environment(free, goal, st)
+    grid = None
+    if isinstance(obj.get("occupancy_grid"), dict):  # written by to_geojson
+        grid = OccupancyGrid.from_json(obj["occupancy_grid"])
+    return Environment(free, goal, st, grid)
 
 
-def load_environment(path: str | os.PathLike) -> Environment:
-    """Read an environment from a `.geojson`/`.json` or `.wkt` file.
+def load_environment(
+    path: str | os.PathLike,
+    *,
+    goal: Any = None,
+    starts: Any = None,
+    **grid_options: Any,
+) -> Environment:
+    """Read an environment from a map file, chosen by its suffix.
 
-    **GeoJSON**: a FeatureCollection whose features carry `properties.role`:
-    `boundary` (Polygon/MultiPolygon; several are united), `obstacle`
-    (Polygon/MultiPolygon, may cross the boundary), `goal` (one Point) and `starts`
-    (MultiPoint or Point; several features are concatenated). The free space is the
-    union of the boundaries minus the union of the obstacles. A bare Polygon /
+    **GeoJSON** (`.geojson`, `.json`): a FeatureCollection whose features carry
+    `properties.role`: `boundary` (Polygon/MultiPolygon; several are united),
+    `obstacle` (Polygon/MultiPolygon, may cross the boundary), `goal` (one Point) and
+    `starts` (MultiPoint or Point; several features are concatenated). The free space
+    is the union of the boundaries minus the union of the obstacles. A bare Polygon /
     MultiPolygon geometry, or a Feature of one without a role, is the free space itself.
 
-    **WKT**: one Polygon or MultiPolygon, the free space.
+    **WKT** (`.wkt`): one Polygon or MultiPolygon, the free space.
+
+    **Occupancy grids**: a ROS map_server / nav2 map (`.yaml` naming a PGM/PNG image;
+    see [`read_ros_map`][jaxfield.read_ros_map]) or a MovingAI benchmark map (`.map`;
+    see [`read_movingai_map`][jaxfield.read_movingai_map]), turned into a free space
+    by [`Environment.from_occupancy`][jaxfield.Environment.from_occupancy].
+    `grid_options` go there: `simplify=` (metres), `components=` (`"auto"`: the
+    goal's component when a goal is given, else the largest), and for `.map` files
+    `resolution=` and `origin=` (default: one unit per cell, origin 0).
+
+    `goal` and `starts`, when given, replace the file's (a grid map has none).
 
     Each input polygon is validated on its own, so errors name the feature (index and
     role) and the ring. Host side, not jitted.
 
     **Raises**: `EnvironmentFormatError` for a missing file, an unknown suffix,
-    unreadable JSON/WKT, a missing or unknown role; the validation errors of
-    [`Environment`][jaxfield.Environment] otherwise.
+    unreadable JSON/WKT/YAML/image, a missing or unknown role or map_server key; the
+    validation errors of [`Environment`][jaxfield.Environment] otherwise.
     """
     p = os.fspath(path)
     suffix = os.path.splitext(p)[1].lower()
+    if suffix in GRID_SUFFIXES:
+        env_keys = {"simplify", "components"}
+        grid_keys = {k: v for k, v in grid_options.items() if k not in env_keys}
+        env_opts = {k: v for k, v in grid_options.items() if k in env_keys}
+        grid = load_occupancy_grid(p, **grid_keys)
+        return Environment.from_occupancy(grid, goal=goal, starts=starts, **env_opts)
+    if grid_options:
+        raise EnvironmentError(
+            f"{p}: {', '.join(sorted(grid_options))} only apply to occupancy-grid maps "
+            "(.yaml, .map)"
+        )
     if suffix not in (".geojson", ".json", ".wkt"):
         raise EnvironmentFormatError(
-            f"{p}: unknown map file suffix {suffix!r} (expected .geojson, .json or .wkt)"
+            f"{p}: unknown map file suffix {suffix!r} (expected .geojson, .json, .wkt, "
+            ".yaml or .map)"
         )
+    env = _load_vector(p, suffix)
+    if goal is not None or starts is not None:
+        env = Environment(
+            env.free,
+            env.goal if goal is None else goal,
+            env.starts if starts is None else starts,
+            env.grid,
+        )
+    return env
+
+
+def _load_vector(p: str, suffix: str) -> Environment:
     try:
         with open(p, encoding="utf-8") as f:
             text = f.read()

@@ -1,0 +1,7 @@
+image: ros_small.pgm
+mode: trinary
+resolution: 0.1
+origin: [-2.0, -1.5, 0.0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
