@@ -432,15 +432,17 @@ def test_plot_grid_underlay():
         plot_grid(ax, jf.example_environment("office"))
 
 
-def test_cli_build_and_plot_grid_maps(tmp_path, capsys):
-    out = tmp_path / "f.npz"
+@pytest.fixture(scope="module")
+def ros_field_file(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "f.npz"
     assert main(["build", str(DATA / "ros_small.yaml"), "--goal", "0.95", "-0.45",
                  "--out", str(out)]) == 0
-    field = jf.load_field(out)
+    return out
+
+
+def test_cli_build_grid_maps(ros_field_file, tmp_path, capsys):
+    field = jf.load_field(ros_field_file)
     assert field.info.environment.grid.kind == "ros"
-    png = tmp_path / "f.png"
-    assert main(["plot", str(out), "--out", str(png), "--trajectories", "0"]) == 0
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     out2 = tmp_path / "g.npz"
     assert main(["build", str(DATA / "movingai_small.map"), "--goal", "17.75", "3.75",
                  "--resolution", "0.5", "--simplify", "0.1", "--out", str(out2)]) == 0
@@ -452,6 +454,23 @@ def test_cli_build_and_plot_grid_maps(tmp_path, capsys):
                  "--out", str(tmp_path / "h.npz")]) != 0
     err = capsys.readouterr().err
     assert "in an obstacle" in err and "Traceback" not in err
+
+
+@pytest.mark.slow  # ~10 s: compiles evaluate and draws streamlines
+def test_cli_plot_draws_the_grid(ros_field_file, tmp_path, monkeypatch):
+    import jaxfield.plot as jplot
+
+    drawn, real = [], jplot.plot_grid
+
+    def spy(ax, obj, **kw):
+        drawn.append(obj)
+        return real(ax, obj, **kw)
+
+    monkeypatch.setattr(jplot, "plot_grid", spy)
+    png = tmp_path / "f.png"
+    assert main(["plot", str(ros_field_file), "--out", str(png), "--trajectories", "0"]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(drawn) == 2 and all(g.kind == "ros" for g in drawn)  # under both panels
 
 
 # --------------------------------------------------------------------------------------
