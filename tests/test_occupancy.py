@@ -176,6 +176,14 @@ def test_ros_raw_mode_ignores_negate(tmp_path):
         assert grid.free[0].tolist() == [True, True, False, False, False, False]
 
 
+def test_ros_16_bit_pgm(tmp_path):
+    px = np.array([[0, 65535, 30000], [65535, 65535, 0]], dtype=">u2")
+    with open(tmp_path / "p.pgm", "wb") as fh:  # a raw 16-bit PGM (maxval 65535)
+        fh.write(b"P5\n3 2\n65535\n" + px.tobytes())
+    grid = jf.load_occupancy_grid(write_yaml(tmp_path / "p.yaml", "p.pgm"))
+    assert grid.values.tolist() == [[100, 0, -1], [0, 0, 100]]
+
+
 def test_ros_yaw_is_supported_exactly(tmp_path):
     rng = np.random.default_rng(4)
     px = np.where(rng.random((12, 15)) < 0.25, 0, 254)
