@@ -10,6 +10,7 @@ r = jf.rollout(field, starts, dt=0.02, steps=2000)
 """
 
 from ._errors import (
+    CoordinatePrecisionWarning as CoordinatePrecisionWarning,
     DecompositionError as DecompositionError,
     EmptyFreeSpaceError as EmptyFreeSpaceError,
     EnvironmentError as EnvironmentError,

@@ -27,7 +27,7 @@ from ._checks.certify import certify
 from ._checks.sampled import free_space
 from ._errors import JaxfieldError, UnreachableCellsWarning
 from ._field.assemble import pack
-from ._field.pack import plan_arrays, to_device
+from ._field.pack import plan_arrays, shift, to_device
 from ._field.params import apply_families, default_attractors, face_slots
 from ._field.types import Field, register_method
 from ._geometry.complex import CellComplex
@@ -84,7 +84,7 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     geom = field.geometry
     face_slot, vectors, _ = face_slots(cx, plan)
     host = list(plan_arrays(cx, plan, face_slot, geom.max_faces))
-    host += [vectors, default_attractors(cx, plan)]
+    host += [vectors, shift(default_attractors(cx, plan), info.origin)]
     nb_, slot_, ex_, kind_, fv_, att_ = to_device(host, field.dtype)
     geom = dataclasses.replace(geom, neighbor=nb_, face_slot=slot_, exit_face=ex_, cell_kind=kind_)
     params = dataclasses.replace(field.params, face_vectors=fv_, attractor=att_)

@@ -20,6 +20,7 @@ __all__ = [
     "PlanError",
     "FieldFileError",
     "UnreachableCellsWarning",
+    "CoordinatePrecisionWarning",
 ]
 
 
@@ -73,3 +74,10 @@ class FieldFileError(JaxfieldError):
 
 class UnreachableCellsWarning(UserWarning):
     """Some cells are not connected to the goal; the field is NaN there."""
+
+
+class CoordinatePrecisionWarning(UserWarning):
+    """Points reached jaxfield in a float dtype that cannot resolve them at the
+    field's coordinates (e.g. float32 points of a map 5e6 from the origin, whose
+    resolution there is 0.5): pass them as float64 NumPy arrays, which are shifted
+    to the field's origin before casting."""

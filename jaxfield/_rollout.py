@@ -21,6 +21,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 import jax
 import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
@@ -49,6 +50,9 @@ class Rollout:
         shortened: `(N,)` int32 steps that safe stepping shortened (a step of less
             than `dt`, or a pause, so that the chord from the last saved state stays
             in the free space); None when the rollout did not use safe stepping.
+        origin: None, or the `(d,)` origin of the field's frame when the field has
+            one (`Field.origin`): `positions` are then float64 NumPy in the user's
+            coordinates and `local_positions()` gives them in the field's frame.
     """
 
     positions: jax.Array
@@ -57,6 +61,16 @@ class Rollout:
     steps_to_goal: jax.Array
     dt: jax.Array
     shortened: jax.Array | None = None
+    origin: jax.Array | None = None
+
+    def local_positions(self):
+        """`positions` in the frame of the field that made them (`Field.origin`
+        subtracted in float64 on the host when there is one)."""
+        if self.origin is None:
+            return self.positions
+        if isinstance(self.positions, np.ndarray):
+            return self.positions.astype(np.float64) - np.asarray(self.origin, np.float64)
+        return self.positions - self.origin  # traced (under jit): as precise as its dtype
 
     @property
     def times(self):
@@ -489,7 +503,7 @@ def rollout(
         if progress is not None:
             jax.block_until_ready(out.reached)
             progress(n, n)
-        return out
+        return to_user_frame(field, out)
     parts = []
     for lo in range(0, n, chunk_size):
         batch = x[lo:lo + chunk_size]
@@ -501,4 +515,15 @@ def rollout(
         if progress is not None:
             jax.block_until_ready(r.reached)
             progress(min(n, lo + chunk_size), n)
-    return _concat(parts, n)
+    return to_user_frame(field, _concat(parts, n))
+
+
+def to_user_frame(field, r):
+    """A rollout of the field's frame in the user's coordinates: unchanged for a
+    field without an origin, else positions as float64 NumPy `local + origin`
+    (float32 cannot hold them there) and `Rollout.origin` set."""
+    origin = field.info.origin
+    if origin is None:
+        return r
+    pos = np.asarray(r.positions, np.float64) + origin
+    return dataclasses.replace(r, positions=pos, origin=np.asarray(origin, np.float64))

@@ -48,6 +48,8 @@ import jax
 import jax.numpy as jnp
 
 from ._errors import StartError
+from ._field.evaluate import _points
+from ._field.pack import shift
 from .losses import resolve as resolve_loss
 from ._field.params import slot_constraints
 from ._field.types import CELL_INTERMEDIATE, Field, FieldParams
@@ -229,6 +231,7 @@ def parameterize(field: Field, *, depth: float = 2.0, margin: float = 0.05,
         A[c, : len(rows)] = rows
         s[c, : len(rows)] = slack
         center[c], scale[c], free[c] = c0, diam, True
+    center = shift(center, field.info.origin)  # the field's frame (the rows are relative)
     fA, amask, v0, _, _ = slot_constraints(cx, plan)
     av0 = np.einsum("skd,sd->sk", fA, v0)
     if np.any(amask & (av0 <= 0)):
@@ -294,6 +297,9 @@ class TuneStep:
     dt: float
     horizon: int
     step_with_stats: Callable | None = None
+    #: `step_with_stats` / `loss` on starts already in the field's frame (what `tune` uses)
+    local_step: Callable | None = dc_field(default=None, repr=False)
+    local_loss: Callable | None = dc_field(default=None, repr=False)
 
     def init(self):
         """(z0, opt_state) to start a loop from."""
@@ -386,15 +392,23 @@ def make_step(field: Field, loss="bending", optimizer=None, *, dt: float | None 
     tol = 0.25 * float(field.geometry.goal_radius) if goal_tol is None else float(goal_tol)
     args = (field, par, jnp.asarray(dt, field.dtype), jnp.asarray(tol, field.dtype))
     static = dict(fn=fn, horizon=horizon, integrator=integrator)
-    with_stats = functools.partial(_step, *args, optimizer=optimizer, **static)
+    local_step = functools.partial(_step, *args, optimizer=optimizer, **static)
+    local_loss = functools.partial(_loss_jit, *args, **static)
+    if field.info.origin is None:
+        with_stats, loss_fn = local_step, local_loss
+    else:  # starts in the user's frame: shifted on the host in float64 first
+        def with_stats(z, opt_state, starts):
+            return local_step(z, opt_state, _points(field, starts)[0])
+
+        def loss_fn(z, starts):
+            return local_loss(z, _points(field, starts)[0])
 
     def step(z, opt_state, starts):
         return with_stats(z, opt_state, starts)[:3]
 
-    loss_fn = functools.partial(_loss_jit, *args, **static)
     return TuneStep(step=step, loss=loss_fn, parameterization=par, z0=z0,
                     optimizer=optimizer, field0=field, dt=dt, horizon=horizon,
-                    step_with_stats=with_stats)
+                    step_with_stats=with_stats, local_step=local_step, local_loss=local_loss)
 
 
 @dataclass(frozen=True)
@@ -441,7 +455,7 @@ def _check_starts(field: Field, starts):
         where = "outside the free space" if c[i] < 0 else "in a cell not connected to the goal"
         raise StartError(f"{int(bad.sum())} of {len(x)} starts are {where} or unreachable "
                          f"(first: start {i} {x[i].tolist()})")
-    return jnp.asarray(x, field.dtype)
+    return jnp.asarray(shift(x, field.info.origin), field.dtype)
 
 
 def _bar(k: int, total: int, value: float, t0: float):
@@ -503,7 +517,7 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
 
     for k in range(steps):
         t = time.perf_counter()
-        z_new, opt_state, value, bad = ts.step_with_stats(z, opt_state, batch(k))
+        z_new, opt_state, value, bad = ts.local_step(z, opt_state, batch(k))
         value = float(value)
         dropped.append(int(bad))
         secs.append(time.perf_counter() - t)
@@ -515,7 +529,7 @@ def tune(field: Field, starts, loss="bending", steps: int = 200, optimizer=None,
         z = z_new
         if bar is not None:
             bar(k + 1, steps, value)
-    final = float(ts.loss(z, batch(steps)))
+    final = float(ts.local_loss(z, batch(steps)))
     values.append(final)
     if callback is not None:
         callback(steps, ts.field(z), final)

@@ -44,6 +44,13 @@ __all__ = ["length", "bending", "curvature", "time_to_goal", "clearance", "contr
 NAMES = ("length", "bending", "curvature", "time_to_goal", "clearance", "control_effort")
 
 
+def _positions(rollout):
+    """The saved positions in the field's frame (where `field.geometry.goal` and the
+    boundary tables live), as a jax array."""
+    p = rollout.local_positions() if hasattr(rollout, "local_positions") else rollout.positions
+    return p if isinstance(p, jax.Array) else jnp.asarray(p)
+
+
 def _reduce(per, reduce):
     if reduce == "mean":
         return jnp.mean(per)
@@ -61,7 +68,7 @@ def _safe_norm(v):
 
 
 def _segments(rollout):
-    x = rollout.positions
+    x = _positions(rollout)
     seg = x[:, 1:] - x[:, :-1]
     return seg, _safe_norm(seg)
 
@@ -91,7 +98,7 @@ def length(rollout, field=None, *, reduce="mean"):
     _, ell = _segments(rollout)
     per = jnp.sum(ell, axis=1)
     if field is not None:
-        per = per + _safe_norm(rollout.positions[:, -1] - field.geometry.goal)
+        per = per + _safe_norm(_positions(rollout)[:, -1] - field.geometry.goal)
     return _reduce(per, reduce)
 
 
@@ -114,20 +121,22 @@ def time_to_goal(rollout, field=None, *, reduce="mean", goal_tol=None):
     Without `field` it is the exact (gradient-free) `steps_to_goal * dt`, the
     horizon for a trajectory that did not arrive."""
     if field is None:
-        t = rollout.positions.shape[1] - 1
+        t = _positions(rollout).shape[1] - 1
         k = jnp.where(rollout.steps_to_goal >= 0, rollout.steps_to_goal, t)
         return _reduce(k * rollout.dt, reduce)
     tol = 0.25 * field.geometry.goal_radius if goal_tol is None else goal_tol
-    dist = _safe_norm(rollout.positions[:, :-1] - field.geometry.goal)
+    dist = _safe_norm(_positions(rollout)[:, :-1] - field.geometry.goal)
     away = jax.nn.sigmoid((dist - tol) / (0.1 * tol))
     return _reduce(jnp.sum(away, axis=1) * rollout.dt, reduce)
 
 
 def _boundary_table(field, radius: float):
     """Per cell, the free-space boundary edges within `radius` of it: `(C, K, 2, 2)`
-    segments and a `(C, K)` mask (host side, 2-D; cached on the complex)."""
+    segments in the field's frame and a `(C, K)` mask (host side, 2-D; cached on the
+    complex)."""
     cx = field.info.complex
-    key = ("_clearance_table", float(radius))
+    origin = field.info.origin
+    key = ("_clearance_table", float(radius), None if origin is None else tuple(origin))
     cache = cx.__dict__.setdefault("_loss_cache", {})
     if key in cache:
         return cache[key]
@@ -148,7 +157,7 @@ def _boundary_table(field, radius: float):
     cells, hits = cells[order], hits[order]
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     pos = np.arange(len(cells)) - start[cells]
-    table[cells, pos] = segs[hits]
+    table[cells, pos] = segs[hits] if origin is None else segs[hits] - origin
     mask[cells, pos] = True
     cache[key] = (table, mask)
     return table, mask
@@ -162,7 +171,7 @@ def clearance(rollout, field=None, *, reduce="mean", radius=None):
     radius = float(field.geometry.goal_radius) if radius is None else float(radius)
     if not radius > 0:
         raise ValueError(f"radius must be positive, got {radius}")
-    x, c = rollout.positions, rollout.cells
+    x, c = _positions(rollout), rollout.cells
     safe = jnp.where(c >= 0, c, 0)
     if field.dim == 2 and field.info.complex is not None:
         table, mask = _boundary_table(field, radius)
@@ -187,7 +196,7 @@ def control_effort(rollout, field=None, *, reduce="mean", omega: float = 4.0, ze
     """`int |u|^2 dt` of a double integrator x'' = u, at rest at the start, tracking
     the trajectory with `u = omega^2 (x_ref - x) + 2 zeta omega (v_ref - v)`
     (semi-implicit Euler at the rollout's dt; `v_ref` by forward differences)."""
-    x = rollout.positions
+    x = _positions(rollout)
     dt = rollout.dt
     v_ref = jnp.concatenate([(x[:, 1:] - x[:, :-1]) / dt, jnp.zeros_like(x[:, :1])], axis=1)
     kp, kd = omega * omega, 2.0 * zeta * omega

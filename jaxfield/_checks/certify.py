@@ -195,14 +195,17 @@ class _Collector:
         self.margins = {}
         self.tol = tol
 
-    def add(self, condition, margin, cell, face, message, closed=False):
+    def add(self, condition, margin, cell, face, message, closed=False, scale=1.0):
         """Record a margin; a violation if it fails (strict: > 0; closed: >= -tol).
 
+        `scale`: the length the margin was divided by (a cell's diameter for a
+        position margin), so that the closure tolerance `tol` (a length: the field's
+        rounding at its coordinates) applies to the margin as `tol / scale`.
         `message` may be a callable returning the text: it is only built for a
         violation (some messages search the whole slot table).
         """
         m = float(margin)
-        if closed and abs(m) <= self.tol:
+        if closed and abs(m) <= self.tol / scale:
             m = 0.0
         self.margins[condition] = min(self.margins.get(condition, np.inf), m)
         bad = (m < 0) if closed else not (m > 0)
@@ -269,7 +272,7 @@ def _check_attractor(col: _Collector, c, e, p, N, Bo, faces, d_c):
     col.add("prop2-exit", m_exit / d_c, c, e,
             f"cell {c}: attractor p = {_fmt(p)} lies {-m_exit:.4g} inside the exit face {e}'s "
             "line; Proposition 2 needs p on or beyond the exit face (n_e . p >= offset_e), "
-            "e.g. at the exit face's centroid", closed=True)
+            "e.g. at the exit face's centroid", closed=True, scale=d_c)
     for j in faces:
         if j == e:
             continue
@@ -277,7 +280,7 @@ def _check_attractor(col: _Collector, c, e, p, N, Bo, faces, d_c):
         col.add("prop2-side", m_side / d_c, c, j,
                 f"cell {c}: attractor p = {_fmt(p)} lies {-m_side:.4g} beyond face {j} (not the "
                 f"exit face {e}); Proposition 2 needs p inside every other face's half-space, "
-                "or trajectories can leave through that face", closed=True)
+                "or trajectories can leave through that face", closed=True, scale=d_c)
 
 
 def _thm1_from_prop2(col: _Collector, c, e, p, N, Bo, faces, d_c) -> bool:
@@ -298,9 +301,9 @@ def _thm1_from_prop2(col: _Collector, c, e, p, N, Bo, faces, d_c) -> bool:
     if s_e < -col.tol or any(v < -col.tol for v in s_side.values()):
         return False
     s_e = max(s_e, 0.0)
-    col.add("thm1-exit", s_e / d_c, c, e, "", closed=True)
+    col.add("thm1-exit", s_e / d_c, c, e, "", closed=True, scale=d_c)
     for j, s_j in s_side.items():
-        col.add("thm1-bisector", (s_e + max(s_j, 0.0)) / d_c, c, j, "", closed=True)
+        col.add("thm1-bisector", (s_e + max(s_j, 0.0)) / d_c, c, j, "", closed=True, scale=d_c)
     return True
 
 
@@ -388,14 +391,17 @@ def certify(field: Field) -> Certificate:
     N, Bo, mask, kind, ex, nb, slot = g["N"], g["B"], g["mask"], g["kind"], g["exit"], g["neighbor"], g["slot"]
     C = len(kind)
 
+    # the complex is in the user's frame, the packed arrays in the field's
+    origin = np.zeros(N.shape[2]) if field.info.origin is None else np.asarray(field.info.origin)
+
     def verts(c):
         if cx is not None and cx.n_cells == C:
-            return np.asarray(cx.vertices[c], dtype=np.float64)
+            return np.asarray(cx.vertices[c], dtype=np.float64) - origin
         return None
 
     def face_verts(c, j):
         if cx is not None and cx.n_cells == C:
-            return np.asarray(cx.face_vertices[c][j], dtype=np.float64)
+            return np.asarray(cx.face_vertices[c][j], dtype=np.float64) - origin
         return None
 
     def diam(c):
@@ -436,7 +442,7 @@ def certify(field: Field) -> Certificate:
                         "its regions of influence are not the cones from the goal over each face")
                 col.add("goal-radius", min(radius, rho_g.min() - radius + tol) / d_c, c, -1,
                         f"goal cell {c}: goal_radius {radius:.4g} must be in (0, {rho_g.min():.4g}]",
-                        closed=True)
+                        closed=True, scale=d_c)
             for j in faces:
                 v = FV[slot[c, j]]
                 if not np.all(np.isfinite(v)) or not np.linalg.norm(v) > 0:
@@ -520,17 +526,20 @@ def certify(field: Field) -> Certificate:
                 k = int(np.argmin(val))
                 col.add("thm1-exit", val[k] / d_c, c, j,
                         f"cell {c}: on the exit face's region of influence the cell field points "
-                        f"away from the exit face {e} at {_fmt(R[k])}", closed=True)
+                        f"away from the exit face {e} at {_fmt(R[k])}", closed=True, scale=d_c)
             else:
                 val = (p - R) @ (ne - N[c, j])
                 k = int(np.argmin(val))
                 col.add("thm1-bisector", val[k] / d_c, c, j,
                         f"cell {c}: on face {j}'s region of influence the cell field points back "
-                        f"across the bisector with the exit face {e} at {_fmt(R[k])}", closed=True)
+                        f"across the bisector with the exit face {e} at {_fmt(R[k])}", closed=True,
+                        scale=d_c)
     if gc is not None and kind[gc] == CELL_GOAL:
         from .._field.evaluate import evaluate
 
-        v0 = np.asarray(evaluate(field, goal[None], cells=np.array([gc])))[0]
+        # at the goal as the user gives it (evaluate shifts to the field's frame)
+        g_user = np.asarray(field.goal, np.float64)[None]
+        v0 = np.asarray(evaluate(field, g_user, cells=np.array([gc])))[0]
         col.add("goal-zero", 1.0 if np.all(v0 == 0) else -float(np.abs(v0).max()), gc, -1,
                 f"goal cell {gc}: the field at the goal is {_fmt(v0)}, not 0")
     viol = tuple(sorted(col.violations, key=lambda v: (v.margin, v.cell, v.face)))

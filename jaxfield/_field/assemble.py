@@ -7,7 +7,7 @@ import time
 
 from .._geometry.complex import CellComplex
 from .._plan import Plan
-from .pack import pack_geometry, to_device
+from .pack import choose_origin, pack_geometry, shift, to_device
 from .params import default_attractors, face_slots
 from .types import Field, FieldInfo, FieldParams, float_dtype
 
@@ -36,9 +36,11 @@ def pack(
     t0 = time.perf_counter()
     dtype = float_dtype() if dtype is None else dtype
     slot, vectors, _ = face_slots(cx, plan)
+    origin = choose_origin(cx.bounds)
     geom, goal_radius = pack_geometry(cx, plan, slot, goal_radius=goal_radius,
-                                      buckets_per_cell=buckets_per_cell, grid=grid, dtype=dtype)
-    att, fv = to_device([default_attractors(cx, plan), vectors], dtype)
+                                      buckets_per_cell=buckets_per_cell, grid=grid, dtype=dtype,
+                                      origin=origin)
+    att, fv = to_device([shift(default_attractors(cx, plan), origin), vectors], dtype)
     seconds = dict(build_seconds or {})
     seconds["pack"] = time.perf_counter() - t0
     info = FieldInfo(
@@ -48,5 +50,6 @@ def pack(
         bounds=cx.bounds,
         build_seconds=seconds,
         options=dict(goal_radius=goal_radius, buckets_per_cell=buckets_per_cell),
+        origin=origin,
     )
     return Field(geometry=geom, params=FieldParams(attractor=att, face_vectors=fv), info=info)

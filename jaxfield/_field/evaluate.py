@@ -7,10 +7,14 @@ handed the call (`_foreign`).
 
 from __future__ import annotations
 
+import warnings
+
+import numpy as np
 import jax
 import jax.numpy as jnp
 
 from .._compact import row_map
+from .._errors import CoordinatePrecisionWarning
 from .kernel import vector_at
 from .locate import locate_points
 from .types import Field
@@ -18,8 +22,36 @@ from .types import Field
 __all__ = ["evaluate", "locate"]
 
 
+def _to_frame(field: Field, points):
+    """User points in the field's frame (`Field.origin`): host NumPy in float64, then
+    shifted; points that already arrive in a float dtype of 32 bits or less cannot
+    resolve the map there, which a `CoordinatePrecisionWarning` says."""
+    origin = field.info.origin
+    if isinstance(points, jax.Array):
+        if jnp.issubdtype(points.dtype, jnp.floating) and jnp.finfo(points.dtype).bits < 64:
+            _precision_warning(points.dtype, origin)
+        return points - jnp.asarray(origin, points.dtype)
+    a = np.asarray(points)
+    if np.issubdtype(a.dtype, np.floating) and np.finfo(a.dtype).bits < 64:
+        _precision_warning(a.dtype, origin)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        return a  # _points names the bad dtype
+    return a.astype(np.float64) - origin
+
+
+def _precision_warning(dtype, origin):
+    res = float(np.spacing(np.asarray(np.max(np.abs(origin)), dtype)))
+    warnings.warn(f"points given as {np.dtype(dtype).name} near {np.asarray(origin).tolist()} are "
+                  f"resolved only to ~{res:.3g} there; pass float64 NumPy arrays (the field "
+                  "shifts them to its own origin before casting)", CoordinatePrecisionWarning,
+                  stacklevel=4)
+
+
 def _points(field: Field, points):
-    """Points as an `(N, d)` array of the field's dtype, plus the leading shape."""
+    """Points as an `(N, d)` array of the field's dtype (in the field's frame), plus
+    the leading shape."""
+    if field.info.origin is not None:
+        points = _to_frame(field, points)
     p = points if isinstance(points, jax.Array) else jnp.asarray(points)
     d = field.dim
     if p.ndim == 0 or p.shape[-1] != d:

@@ -38,6 +38,8 @@ def save_field(field: Field, path) -> None:
     info = field.info
     meta = dict(magic=_MAGIC, version=FORMAT_VERSION, dtype=str(field.dtype),
                 options=info.options, build_seconds=info.build_seconds)
+    if info.origin is not None:  # float64 in JSON (repr round-trips exactly)
+        meta["origin"] = [float(v) for v in np.asarray(info.origin, np.float64)]
     cx, plan = info.complex, info.plan
     if cx is not None:
         arrays["complex/vertex_counts"] = np.array([len(v) for v in cx.vertices])
@@ -125,6 +127,8 @@ def load_field(path) -> Field:
             env = Environment.from_geojson(meta["environment_geojson"])
         except Exception:  # the field itself is intact; the map is only for plots
             env = None
+    origin = meta.get("origin")
     info = FieldInfo(complex=cx, plan=plan, environment=env, bounds=None if cx is None else cx.bounds,
-                     build_seconds=meta.get("build_seconds", {}), options=meta.get("options", {}))
+                     build_seconds=meta.get("build_seconds", {}), options=meta.get("options", {}),
+                     origin=None if origin is None else np.asarray(origin, np.float64))
     return Field(geometry=geom, params=params, info=info)

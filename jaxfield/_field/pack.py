@@ -17,7 +17,7 @@ from .._plan import Plan
 from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
 __all__ = ["round_faces", "build_grid", "plan_arrays", "pack_geometry", "goal_distances",
-           "to_device"]
+           "to_device", "choose_origin", "shift"]
 
 
 def round_faces(f: int) -> int:
@@ -40,6 +40,27 @@ def to_device(arrays, dtype):
         else:
             host.append(a.astype(dtype))
     return jax.device_put(host)
+
+
+#: a map farther than this many times its own extent from the coordinate origin gets a
+#: field frame of its own (float32 then still resolves ~1e-6 of the map, not 1e-5)
+FAR = 8.0
+
+
+def choose_origin(bounds) -> np.ndarray | None:
+    """The origin of a field's frame: None (the user's frame) for a map near the
+    coordinate origin, else the centre of its bounding box (float64)."""
+    lo, hi = np.asarray(bounds, np.float64)
+    extent = float(np.max(hi - lo)) or 1.0
+    if float(np.max(np.abs(np.concatenate([lo, hi])))) <= FAR * extent:
+        return None
+    return 0.5 * (lo + hi)
+
+
+def shift(points, origin) -> np.ndarray:
+    """Points of the user's frame (float64) in the field's frame."""
+    p = np.asarray(points, np.float64)
+    return p if origin is None else p - origin
 
 
 def goal_distances(cx: CellComplex, plan: Plan) -> np.ndarray:
@@ -202,6 +223,7 @@ def pack_geometry(
     buckets_per_cell: float = 2.0,
     grid: dict | None = None,
     dtype=None,
+    origin: np.ndarray | None = None,
 ) -> tuple[FieldGeometry, float]:
     """The padded `FieldGeometry` of a complex and plan (host side, not jitted).
 
@@ -209,8 +231,9 @@ def pack_geometry(
     `params.face_slots`). `goal_radius` (default: half the goal's distance to its
     cell's faces, at most 5% of the map diameter) is the radius of the ball in
     which the field decays smoothly to zero at the goal. `grid`: a location grid
-    from `build_grid` to reuse (the same cells), else one is built. Returns the
-    geometry and the goal radius used.
+    from `build_grid` to reuse (the same cells), else one is built. `origin`
+    (`choose_origin`): the arrays are in the frame `x - origin` (float64 shifts on
+    the host, then one cast). Returns the geometry and the goal radius used.
     """
     dtype = float_dtype() if dtype is None else dtype
     n_cells, d = cx.n_cells, cx.dim
@@ -221,7 +244,7 @@ def pack_geometry(
     mask = np.zeros((n_cells, F), dtype=bool)
     weight = np.zeros((n_cells, F))
     normals[fc, fl] = cx.face_normal
-    offsets[fc, fl] = cx.face_offset
+    offsets[fc, fl] = cx.face_offset if origin is None else cx.face_offset - cx.face_normal @ origin
     mask[fc, fl] = True
     weight[fc, fl] = 1.0
     neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F)
@@ -239,14 +262,15 @@ def pack_geometry(
         )
     if grid is None:
         grid = build_grid(cx, buckets_per_cell=buckets_per_cell)
-    scale = float(np.max(np.abs(bounds))) or 1.0
+    scale = float(np.max(np.abs(shift(bounds, origin)))) or 1.0
     tol = 64 * float(np.finfo(dtype).eps) * scale
     names = ("normals", "offsets", "face_mask", "face_weight", "neighbor", "face_slot",
              "exit_face", "cell_kind", "goal", "goal_radius", "locate_tol", "grid_lo",
              "grid_inv_h", "grid_shape", "grid_strides", "grid_cells", "grid_overflow",
              "grid_edges")
-    host = (normals, offsets, mask, weight, neighbor, slot, exit_face, kind, goal,
-            np.float64(goal_radius), np.float64(tol), grid["lo"], grid["inv_h"], grid["shape"],
-            grid["strides"], grid["cells"], grid["overflow"], grid["edges"])
+    edges = grid["edges"] if origin is None else grid["edges"] - origin[:, None]
+    host = (normals, offsets, mask, weight, neighbor, slot, exit_face, kind, shift(goal, origin),
+            np.float64(goal_radius), np.float64(tol), shift(grid["lo"], origin), grid["inv_h"],
+            grid["shape"], grid["strides"], grid["cells"], grid["overflow"], edges)
     geom = FieldGeometry(**dict(zip(names, to_device(host, dtype))))
     return geom, float(goal_radius)

@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._geometry.complex import CellComplex
-from .pack import to_device
+from .pack import shift, to_device
 from .._plan import Plan
 from .types import CELL_CONSTANT, CELL_INTERMEDIATE
 
@@ -286,13 +286,17 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     geom = field.geometry
     kind = np.asarray(geom.cell_kind)
     kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
+    origin = field.info.origin
     if isinstance(cell_field, str):
         if cell_field != "exit-centroid":
             att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
                                     depth=opts["depth"], return_constant=True)
             kind = np.where(const, CELL_CONSTANT, kind)
+            # points move to the field's frame; constant fields' rows are directions
+            att = np.where(const[:, None], att, shift(att, origin))
     else:
         att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
+        att = shift(att, origin)  # the user's attractors are in the user's frame
     (kind_dev,) = to_device([kind], dtype)
     if fv is not None:
         params = dataclasses.replace(params, face_vectors=to_device([fv], dtype)[0])

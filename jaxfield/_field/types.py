@@ -17,6 +17,7 @@ import dataclasses
 from dataclasses import dataclass, field as dc_field
 from typing import Any
 
+import numpy as np
 import jax
 import jax.numpy as jnp
 
@@ -123,6 +124,8 @@ class FieldInfo:
     bounds: Any = None
     build_seconds: dict = dc_field(default_factory=dict)
     options: dict = dc_field(default_factory=dict)
+    #: `(d,)` float64 origin of the field's own frame (see `Field.origin`), or None
+    origin: Any = None
 
     def _key(self):
         cx = self.complex
@@ -159,8 +162,26 @@ class Field:
         return self.geometry.n_cells
 
     @property
-    def goal(self) -> jax.Array:
-        return self.geometry.goal
+    def goal(self):
+        """The goal in the user's coordinates (float64 NumPy when the field has an origin)."""
+        if self.info.origin is None:
+            return self.geometry.goal
+        plan = self.info.plan
+        return (np.asarray(plan.goal, np.float64) if plan is not None
+                else np.asarray(self.geometry.goal, np.float64) + self.info.origin)
+
+    @property
+    def origin(self) -> np.ndarray:
+        """`(d,)` float64: the device arrays are in the frame `x - origin`.
+
+        Zero for maps near the coordinate origin. For a map far from it (e.g. in
+        UTM metres, where float32 resolves only 0.5 m) packing picks the centre of
+        the map's box, so the field keeps its precision in float32; every public
+        function takes and returns the user's coordinates and shifts on the host in
+        float64. The parameters (`params.attractor`) and `geometry` are in the
+        field's frame."""
+        o = self.info.origin
+        return np.zeros(self.dim) if o is None else np.asarray(o, np.float64)
 
     @property
     def dtype(self):

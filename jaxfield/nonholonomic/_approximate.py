@@ -100,7 +100,7 @@ def holonomic_path(field, start_pose, goal_pose, *, dt: float = 0.02, steps: int
 
     start = np.asarray(start_pose, np.float64).reshape(3)
     goal = np.asarray(goal_pose, np.float64).reshape(3)
-    g = np.asarray(field.geometry.goal, np.float64)
+    g = np.asarray(field.goal, np.float64)
     if np.linalg.norm(goal[:2] - g) > 1e-6 * max(1.0, float(np.linalg.norm(g))):
         raise ApproximationError(f"goal pose position {goal[:2].tolist()} is not the field's "
                                  f"goal {g.tolist()}")

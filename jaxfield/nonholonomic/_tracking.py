@@ -44,6 +44,7 @@ turn of the field) is redone with 8, 64, then 512 substeps, on those rows only.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -369,13 +370,20 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, *, model, steps, s
     _, _, err = law(geom, params, model, flat_q, jnp.maximum(cells.reshape(-1), 0))
     err = err.reshape(positions.shape[:2])
     return TrackRollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, dtype),
-                        us.swapaxes(0, 1), err)
+                        inputs=us.swapaxes(0, 1), heading_error=err)
 
 
 _track_jit = jax.jit(_track_body, static_argnames=("model", "steps", "save_every", "refine"))
 
 
 def _poses(field, poses):
+    """Poses `(N, 3)` in the field's frame and dtype (positions shifted to
+    `field.origin` on the host in float64 when the field has one)."""
+    if field.info.origin is not None:
+        q = np.array(poses, dtype=np.float64)
+        if q.ndim == 2 and q.shape[1] == 3 and field.dim == 2:
+            q[:, :2] -= field.info.origin
+        poses = q
     p = jnp.asarray(poses, dtype=field.dtype)
     if p.ndim != 2 or p.shape[1] != 3:
         raise TrackingError(f"poses must have shape (N, 3) (x, y, theta), got {tuple(p.shape)}")
@@ -384,6 +392,17 @@ def _poses(field, poses):
     if not bool(jnp.all(jnp.isfinite(p))):
         raise TrackingError("poses contain NaN or infinite coordinates")
     return p
+
+
+def _user_poses(field, r):
+    """A TrackRollout of the field's frame in the user's coordinates (see
+    `jaxfield._rollout.to_user_frame`): x, y shifted back, theta unchanged."""
+    origin = field.info.origin
+    if origin is None:
+        return r
+    q = np.asarray(r.positions, np.float64).copy()
+    q[..., :2] += origin
+    return dataclasses.replace(r, positions=q, origin=np.asarray(origin, np.float64))
 
 
 def track(
@@ -424,23 +443,28 @@ def track(
                             f"({save_every}) >= 1")
     _positive("dt", dt)
     p = _poses(field, poses)
-    from .._field.evaluate import locate
-
-    c = np.asarray(locate(field, p[:, :2]))
+    c = np.asarray(_locate_local(field, p[:, :2]))
     if np.any(c < 0):
         bad = np.flatnonzero(c < 0)
         raise StartError(f"{len(bad)} start pose(s) outside the field's free space, e.g. row "
-                         f"{int(bad[0])} at {np.asarray(p[bad[0], :2]).tolist()}")
+                         f"{int(bad[0])} at {np.asarray(poses)[bad[0], :2].tolist()}")
     if goal_tol is None:
         goal_tol = 0.25 * float(field.geometry.goal_radius)
     sv, so = (float(s) for s in noise)
     if sv < 0 or so < 0:
         raise TrackingError(f"noise standard deviations must be >= 0, got {noise}")
     dtype = field.dtype
-    return _track_jit(field, p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
-                      jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed),
-                      model=model, steps=int(steps), save_every=int(save_every),
-                      refine=tuple(int(n) for n in refine))
+    r = _track_jit(field, p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
+                   jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed),
+                   model=model, steps=int(steps), save_every=int(save_every),
+                   refine=tuple(int(n) for n in refine))
+    return _user_poses(field, r)
+
+
+@jax.jit
+def _locate_local(field, points):
+    """Cells of points already in the field's frame (no shift)."""
+    return locate_points(field.geometry, points)
 
 
 def replay(poses, inputs, dt: float, *, noise: tuple[float, float] = (0.0, 0.0),
@@ -503,10 +527,11 @@ def _curv(field, points):
 def field_curvature(field, points):
     """Signed curvature `kappa = (V x J V) / |V|^3` of the field's integral curves at
     `points (N, 2)`, from the exact Jacobian (NaN outside the free space / at the goal)."""
-    p = jnp.asarray(points, field.dtype)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise TrackingError(f"points must have shape (N, 2), got {tuple(p.shape)}")
-    return _curv(field, p)
+    from .._field.evaluate import _points
+
+    if np.ndim(points) != 2 or np.shape(points)[1] != 2:
+        raise TrackingError(f"points must have shape (N, 2), got {tuple(np.shape(points))}")
+    return _curv(field, _points(field, points)[0])
 
 
 class CurvatureCheck(NamedTuple):
@@ -530,16 +555,17 @@ def curvature_check(field, r_min: float, *, n: int = 20000, seed: int = 0,
 
     r_min = _positive("r_min", r_min)
     geom = field.geometry
-    lo = np.asarray(geom.grid_lo, np.float64)
+    # the grid's box, in the user's frame
+    lo = np.asarray(geom.grid_lo, np.float64) + field.origin
     ext = np.asarray(geom.grid_shape, np.float64) / np.asarray(geom.grid_inv_h, np.float64)
     rng = np.random.default_rng(seed)
-    goal = np.asarray(geom.goal, np.float64)
+    goal = np.asarray(field.goal, np.float64)
     rad = float(geom.goal_radius) if exclude_goal is None else float(exclude_goal)
     pts = []
     have = 0
     for _ in range(100):
         cand = lo + ext * rng.random((max(n, 1024), 2))
-        c = np.asarray(locate(field, jnp.asarray(cand, field.dtype)))
+        c = np.asarray(locate(field, cand))
         cand = cand[(c >= 0) & (np.linalg.norm(cand - goal, axis=1) > rad)]
         pts.append(cand)
         have += len(cand)

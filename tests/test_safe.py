@@ -1,0 +1,135 @@
+"""What users receive stays in the free space: safe stepping (saved states and the
+chords between them), the exact segment walk it rests on, and the field's
+continuity across crossed faces in float32."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+import jax
+
+import jaxfield as jf
+from jaxfield._field.locate import segment_free
+
+import maps
+
+
+def chords_outside(free, positions) -> int:
+    """Trajectories with a saved state or a chord between saved states outside `free`."""
+    P = np.asarray(positions, np.float64)
+    lines = shapely.linestrings(P)
+    return int(np.sum(~shapely.covered_by(lines, free)))
+
+
+@pytest.fixture(scope="module")
+def clutter():
+    env = maps.random_clutter(0, n_obstacles=50)
+    return env, jf.build_field(env)
+
+
+@pytest.fixture(scope="module")
+def clutter_starts(clutter):
+    return maps.sample_free(clutter[0], 150, seed=3)
+
+
+@pytest.mark.parametrize("save_every", [1, 4])
+def test_safe_stepping_keeps_states_and_chords_free_at_coarse_dt(clutter, clutter_starts, save_every):
+    env, field = clutter
+    lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
+    dt = float(np.linalg.norm(hi - lo)) / 60      # coarse: ~5 steps across a gap
+    kw = dict(dt=dt, steps=1200, save_every=save_every)
+    plain = jf.rollout(field, clutter_starts, safe=False, **kw)
+    safe = jf.rollout(field, clutter_starts, **kw)
+    # the test bites: plain fixed steps cut corners at this dt
+    assert chords_outside(env.free, plain.positions) > 0
+    assert plain.shortened is None
+    assert chords_outside(env.free, safe.positions) == 0
+    assert bool(np.asarray(safe.reached).all())
+    short = np.asarray(safe.shortened)
+    assert short.shape == (len(clutter_starts),) and short.sum() > 0
+
+
+def test_safe_stepping_changes_nothing_where_no_chord_is_at_risk(clutter, clutter_starts):
+    """At a fine dt on a field whose plain chords are all free, a step is shortened
+    only where its chord really left the free space: the paths agree."""
+    env, field = clutter
+    kw = dict(dt=0.01, steps=4000)
+    plain = jf.rollout(field, clutter_starts[:40], safe=False, **kw)
+    safe = jf.rollout(field, clutter_starts[:40], **kw)
+    P0, P1 = np.asarray(plain.positions), np.asarray(safe.positions)
+    clean = ~np.asarray(safe.shortened).astype(bool)
+    assert clean.sum() >= 30
+    np.testing.assert_array_equal(P0[clean], P1[clean])
+    assert chords_outside(env.free, safe.positions) == 0
+
+
+def test_corner_hugging_field_is_safe(clutter_starts, clutter):
+    """Attractors at an end of the exit face (the corner a shortest path bends
+    around) and face fields aimed at the exit: trajectories graze obstacle
+    corners; their chords stay free with safe stepping."""
+    env, _ = clutter
+    field = jf.build_field(env, cell_field="exit-point", face_field="toward-exit",
+                           field_options=dict(exit_point=0.0), strict=True)
+    r = jf.rollout(field, clutter_starts, dt=0.05, steps=3000, save_every=2)
+    assert chords_outside(env.free, r.positions) == 0
+    assert bool(np.asarray(r.reached).all())
+
+
+def test_segment_walk_agrees_with_shapely(clutter):
+    env, field = clutter
+    rng = np.random.default_rng(0)
+    a = maps.sample_free(env, 400, seed=5)
+    b = a + rng.normal(scale=0.8, size=a.shape)
+    inside = shapely.intersects_xy(env.free, b[:, 0], b[:, 1])
+    a, b = a[inside], b[inside]
+    ca, cb = np.asarray(jf.locate(field, a)), np.asarray(jf.locate(field, b))
+    walk = jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0, None))
+    free = np.asarray(walk(field.geometry, jax.numpy.asarray(a, field.dtype), ca,
+                           jax.numpy.asarray(b, field.dtype), cb, 64))
+    truth = shapely.covered_by(shapely.linestrings(np.stack([a, b], 1)), env.free)
+    assert truth.sum() > 50 and (~truth).sum() > 50   # both kinds are tested
+    # a segment called free is free; a blocked one is never called free
+    assert not np.any(free & ~truth)
+    assert np.mean(free == truth) > 0.99  # disagreements only where a chord grazes a corner
+
+
+def test_segment_walk_in_3d_box_world():
+    bounds = np.array([[0, 4], [0, 4], [0, 4]], float)
+    boxes = [np.array([[1, 3], [1, 3], [0, 2.5]], float)]
+    cx = jf.decompose_boxes(bounds, boxes)
+    field = jf.build_field(cx, goal=np.array([3.5, 3.5, 3.5]))
+    a = np.array([[0.5, 0.5, 1.0], [0.5, 0.5, 1.0], [0.5, 0.5, 3.0]])
+    b = np.array([[3.5, 3.5, 1.0], [0.5, 3.5, 1.0], [3.5, 3.5, 3.0]])   # through the box; around; over
+    ca, cb = np.asarray(jf.locate(field, a)), np.asarray(jf.locate(field, b))
+    walk = jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0, None))
+    free = np.asarray(walk(field.geometry, jax.numpy.asarray(a, field.dtype), ca,
+                           jax.numpy.asarray(b, field.dtype), cb, 64))
+    assert free.tolist() == [False, True, True]
+
+
+@pytest.mark.parametrize("name", ["clutter", "office", "maze"])
+def test_float32_field_continuous_across_crossed_faces(name):
+    """Short segments across every crossed face (away from its ends) in float32:
+    the field on the two sides agrees to 1e-4 (it equals the shared face vector
+    there). Points just beyond a face used to be located in the cell they had left."""
+    env = {"clutter": lambda: maps.random_clutter(0, n_obstacles=50),
+           "office": lambda: jf.example_environment("office"),
+           "maze": lambda: maps.maze(0)}[name]()
+    field = jf.build_field(env)
+    assert field.dtype == np.float32
+    cx, plan = field.info.complex, field.info.plan
+    c = np.flatnonzero(plan.exit_face >= 0)
+    t = np.linspace(0.1, 0.9, 9)
+    fv = np.stack([np.asarray(cx.face_vertices[k][plan.exit_face[k]]) for k in c])  # (M, 2, 2)
+    p = (1 - t)[None, :, None] * fv[:, None, 0] + t[None, :, None] * fv[:, None, 1]
+    n = np.stack([cx.normals[k][plan.exit_face[k]] for k in c])[:, None, :]
+    scale = float(np.max(np.abs(cx.bounds)))
+    delta = 3e-6 * scale     # a few float32 ulps at the map's coordinates
+    before = (p - delta * n).reshape(-1, 2)
+    after = (p + delta * n).reshape(-1, 2)
+    va = np.asarray(jf.evaluate(field, before))
+    vb = np.asarray(jf.evaluate(field, after))
+    jump = np.linalg.norm(va - vb, axis=1)
+    assert np.all(np.isfinite(jump))
+    assert jump.max() < 1e-4, (jump.max(), before[np.argmax(jump)])
