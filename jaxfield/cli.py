@@ -610,6 +610,10 @@ def _parser() -> argparse.ArgumentParser:
         "of polygonal maps (JAX).",
         epilog="Run `jaxfield COMMAND --help` for the options of a command.",
     )
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache (default: on, in "
+                   "$JAXFIELD_CACHE_DIR or ~/.cache/jaxfield/jax; JAXFIELD_NO_CACHE=1 also "
+                   "turns it off)")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     d = sub.add_parser(
@@ -739,7 +743,12 @@ def main(argv=None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")  # the command line never needs a display
+    from jaxfield._cache import enable_compilation_cache
     from jaxfield._errors import JaxfieldError
+
+    # before the first compilation: a later process running the same command on
+    # the same field loads the compiled programs instead of compiling them again
+    enable_compilation_cache(disable=args.no_cache)
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
         print(f"{_PROG}: warning: {_one_line(message)}", file=sys.stderr)

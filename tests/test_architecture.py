@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "jaxfield"
 
 #: the core's layers, lowest first: a module may import its own layer or lower ones
 LAYERS = (
-    ("base", ("_errors", "_compact", "_shard")),
+    ("base", ("_errors", "_compact", "_shard", "_cache")),
     ("geometry", ("_geometry",)),
     ("plan", ("_plan",)),
     ("packing", ("_field", "_field.types", "_field.pack")),

@@ -1,0 +1,83 @@
+"""JAX's persistent compilation cache for the `jaxfield` command and the experiments.
+
+A fresh process pays XLA's compilation of `evaluate` / `rollout` (seconds on a
+CPU) before its first answer. With the persistent cache on, the compiled
+executables are written to disk and a later process that compiles the same
+program (same field shapes, same static arguments) loads them instead.
+
+Location, in order: the `path` argument; the environment variable
+`JAXFIELD_CACHE_DIR`; `$XDG_CACHE_HOME/jaxfield/jax`; `~/.cache/jaxfield/jax`.
+Opt out with `JAXFIELD_NO_CACHE=1` (or `jaxfield --no-cache ...`). A cache
+directory that the user already gave JAX (`JAX_COMPILATION_CACHE_DIR`, or
+`jax.config.update("jax_compilation_cache_dir", ...)`) is kept as it is.
+
+The library itself never turns the cache on: importing `jaxfield` changes no
+global JAX setting; only the command line (`jaxfield.cli.main`) and the scripts
+in `experiments/` call `enable_compilation_cache`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["cache_dir", "enable_compilation_cache"]
+
+#: environment variables read here
+ENV_DIR = "JAXFIELD_CACHE_DIR"
+ENV_OFF = "JAXFIELD_NO_CACHE"
+
+
+def _off(value: str | None) -> bool:
+    return value is not None and value.strip().lower() not in ("", "0", "false", "no", "off")
+
+
+def cache_dir(path: str | os.PathLike | None = None) -> Path:
+    """The directory `enable_compilation_cache(path)` would use (not created here).
+
+    `path`, else `$JAXFIELD_CACHE_DIR`, else `$XDG_CACHE_HOME/jaxfield/jax`, else
+    `~/.cache/jaxfield/jax`.
+    """
+    if path is not None:
+        return Path(path).expanduser()
+    env = os.environ.get(ENV_DIR)
+    if env:
+        return Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxfield" / "jax"
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None, *,
+                             disable: bool = False) -> Path | None:
+    """Turn on JAX's persistent compilation cache; returns its directory, or None if off.
+
+    Args:
+        path: the cache directory (default: see `cache_dir`). Created if missing.
+        disable: do nothing and return None (the `--no-cache` flag). The environment
+            variable `JAXFIELD_NO_CACHE=1` has the same effect.
+
+    Every compilation is stored, whatever its compile time or size
+    (`jax_persistent_cache_min_compile_time_secs = 0`,
+    `jax_persistent_cache_min_entry_size_bytes = 0`): the default threshold of 1 s
+    would skip the many sub-second compilations that together make up most of a
+    first query. Call it before the first compilation of the process; a directory
+    JAX was already given is kept (and returned). A directory that cannot be created
+    leaves the cache off (returns None) rather than failing the command.
+    """
+    if disable or _off(os.environ.get(ENV_OFF)):
+        return None
+    import jax
+
+    current = jax.config.jax_compilation_cache_dir
+    if current and path is None:
+        target = Path(current)
+    else:
+        target = cache_dir(path)
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            return None
+        jax.config.update("jax_compilation_cache_dir", str(target))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return target
