@@ -12,16 +12,19 @@ directory that the user already gave JAX (`JAX_COMPILATION_CACHE_DIR`, or
 `jax.config.update("jax_compilation_cache_dir", ...)`) is kept as it is.
 
 The library itself never turns the cache on: importing `jaxfield` changes no
-global JAX setting; only the command line (`jaxfield.cli.main`) and the scripts
-in `experiments/` call `enable_compilation_cache`.
+global JAX setting. The command line runs each command inside
+`compilation_cache()` (which puts JAX's settings back afterwards, so calling
+`jaxfield.cli.main` from Python leaves no global state behind); scripts in
+`experiments/` may call `enable_compilation_cache` for the whole process.
 """
 
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["cache_dir", "enable_compilation_cache"]
+__all__ = ["cache_dir", "compilation_cache", "enable_compilation_cache"]
 
 #: environment variables read here
 ENV_DIR = "JAXFIELD_CACHE_DIR"
@@ -81,3 +84,30 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *,
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return target
+
+
+_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+         "jax_persistent_cache_min_entry_size_bytes")
+
+
+@contextmanager
+def compilation_cache(path: str | os.PathLike | None = None, *, disable: bool = False):
+    """`enable_compilation_cache(path, disable=disable)` for the duration of a `with` block.
+
+    Yields the cache directory (or None if off). On exit JAX's cache settings are
+    restored and, if they changed, JAX's in-memory handle on the cache is reset,
+    so compilations after the block are stored only where they were before.
+    """
+    import jax
+
+    before = {k: getattr(jax.config, k) for k in _KEYS}
+    target = enable_compilation_cache(path, disable=disable)
+    try:
+        yield target
+    finally:
+        if target is not None and any(getattr(jax.config, k) != v for k, v in before.items()):
+            from jax.experimental.compilation_cache import compilation_cache as cc
+
+            for k, v in before.items():
+                jax.config.update(k, v)
+            cc.reset_cache()

@@ -12,6 +12,10 @@ jaxfield tune MAP.geojson|field.npz [--loss L] [--steps S] [--train N] [--test M
               [--lr LR] [--horizon H] [--method M] --out tuned.npz
 ```
 
+`jaxfield --no-cache COMMAND ...` (or `JAXFIELD_NO_CACHE=1`) turns off JAX's
+persistent compilation cache, which is otherwise on for the command's duration
+(in `$JAXFIELD_CACHE_DIR`, default `~/.cache/jaxfield/jax`; see `jaxfield._cache`).
+
 Bad input (a `JaxfieldError`, a missing or unreadable file, a bad value) prints one
 line `jaxfield: error: ...` on stderr and exits with status 2. `jaxfield demo` exits
 with status 1 if any trajectory collides with an obstacle or fails to reach the goal.
@@ -743,18 +747,17 @@ def main(argv=None) -> int:
     import matplotlib
 
     matplotlib.use("Agg")  # the command line never needs a display
-    from jaxfield._cache import enable_compilation_cache
+    from jaxfield._cache import compilation_cache
     from jaxfield._errors import JaxfieldError
-
-    # before the first compilation: a later process running the same command on
-    # the same field loads the compiled programs instead of compiling them again
-    enable_compilation_cache(disable=args.no_cache)
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
         print(f"{_PROG}: warning: {_one_line(message)}", file=sys.stderr)
 
     try:
-        with warnings.catch_warnings():  # restores warnings.showwarning afterwards
+        # JAX's persistent compilation cache, around the command only: a later
+        # process running the same command on the same field loads the compiled
+        # programs instead of compiling them again
+        with warnings.catch_warnings(), compilation_cache(disable=args.no_cache):
             warnings.showwarning = one_line_warning
             return args.func(args)
     except (JaxfieldError, ValueError, OSError) as e:
