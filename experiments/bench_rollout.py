@@ -6,7 +6,13 @@ Prints ONE JSON object to stdout (progress lines go to stderr):
   on the random-clutter map of 400 obstacles (`tests/maps.py`,
   `random_clutter(0, 400)`), summaries only, integrated in chunks; wall time of
   the steady call and of the first call (compile = first - steady, measured on
-  one chunk), peak resident memory of the process, success rate;
+  one chunk), peak resident memory of the process, success rate, and the
+  throughput two ways: `capped_trajectory_steps_per_s` = N x S / wall (counts
+  the cap, as if every trajectory ran all S steps) and
+  `executed_trajectory_steps_per_s` = the steps actually executed / wall
+  (trajectories stop early: one that reached the goal after k steps did k steps
+  of work; `median_steps_run` is the median k, the cap for those that did not
+  arrive);
 * `devices`: the same script re-run in child processes with
   `XLA_FLAGS=--xla_force_host_platform_device_count=K` for K = 1 and 2, timing
   `evaluate` (with location) of 10^6 points and a rollout of 2 x 10^4
@@ -73,17 +79,30 @@ def bench_rollout(args) -> dict:
     wall = time.perf_counter() - t0
     reached = np.asarray(r.reached)
     hit = np.asarray(r.steps_to_goal)
+    # steps actually executed: a trajectory stops being stepped once it reaches
+    # the goal (after `steps_to_goal` steps) or leaves the free space; one that does
+    # neither runs to the cap. Unreached ones are counted at the cap (an upper bound
+    # for those that left the free space earlier, exact for the others)
+    run = np.where(reached & (hit >= 0), hit, args.steps).astype(np.int64)
+    executed = int(run.sum())
     out = dict(
         map=f"random_clutter(0, n_obstacles={args.obstacles})", method=args.method,
         n_cells=int(field.n_cells), max_faces=int(field.geometry.max_faces),
         build_s=build_s, n_trajectories=args.n, steps=args.steps, dt=args.dt,
         integrator=args.integrator, chunk_size=chunk, summary_only=True,
         first_chunk_call_s=first, compile_s=max(0.0, first - one_chunk), steady_chunk_s=one_chunk,
-        wall_s=wall, trajectory_steps_per_s=args.n * args.steps / wall,
+        wall_s=wall, wall_incl_compile_s=wall + max(0.0, first - one_chunk),
+        capped_trajectory_steps_per_s=args.n * args.steps / wall,
+        executed_trajectory_steps=executed,
+        executed_trajectory_steps_per_s=executed / wall,
+        executed_fraction_of_cap=executed / (args.n * args.steps),
+        median_steps_run=float(np.median(run)), max_steps_run=int(run.max()),
         peak_rss_gb=peak_rss_gb(), success_rate_within_steps=float(reached.mean()),
         median_steps_to_goal=float(np.median(hit[hit >= 0])) if (hit >= 0).any() else None,
     )
     log(f"rollout {args.n} x {args.steps}: {wall:.2f} s, compile {out['compile_s']:.2f} s, "
+        f"{executed / wall / 1e6:.2f} M executed steps/s (median {out['median_steps_run']:.0f} "
+        f"steps run; {args.n * args.steps / wall / 1e6:.2f} M/s counting the cap), "
         f"peak RSS {out['peak_rss_gb']:.2f} GB, reached {reached.mean():.3f}")
     return out
 
