@@ -58,6 +58,7 @@ a second table in the Markdown).
     pip install -e .[bench]                        # ompl, scikit-fmm
     python experiments/bench_peers.py > experiments/peers.json      # ~25 min on 2 cores
     python experiments/bench_peers.py --maps u_trap maze --queries 32 --points 200000
+    python experiments/bench_peers.py --report experiments/peers.json   # the table only
 """
 
 from __future__ import annotations
@@ -333,7 +334,7 @@ def run_ompl(env, starts, sp, planner, time_limit, simplify, tol, checker="raste
             paths.append(np.zeros((0, 2)))
     q = len(starts)
     return dict(planner=planner, simplify=simplify, time_limit_s=time_limit, checker=checker,
-                n_queries=q, setup_s=setup,
+                n_queries=q, setup_s=setup, solve_times_s=[float(t) for t in times],
                 solve_median_s=float(np.median(times)), solve_mean_s=float(np.mean(times)),
                 solve_p90_s=float(np.quantile(times, 0.9)),
                 per_query_amortised_incl_setup_s=(setup + float(np.sum(times))) / q,
@@ -525,7 +526,9 @@ validator are timed beside it on the first queries); RRT* runs to its limit.
 
 
 def _ms(x):
-    return "-" if x is None else f"{1e3 * x:.3g} ms"
+    if x is None:
+        return "-"
+    return f"{1e3 * x:.3g} ms" if x < 1 else f"{x:.3g} s"
 
 
 def _s(x):
@@ -657,9 +660,17 @@ def checker_speed(m) -> dict | None:
     ras = _pick(m, "RRTConnect", "raster")
     if not (lam and ras):
         return None
-    return dict(lambda_median_s=lam["solve_median_s"], raster_median_s=ras["solve_median_s"],
-                segment_median_s=seg["solve_median_s"] if seg else None,
-                speedup_raster_over_lambda=lam["solve_median_s"] / ras["solve_median_s"])
+    # the raster checker ran all queries: its median over the same first ones
+    ras_med = float(np.median(ras["solve_times_s"][: lam["n_queries"]]))
+    return dict(lambda_median_s=lam["solve_median_s"], raster_median_s=ras_med,
+                segment_median_s=seg["solve_median_s"] if seg else None, same_queries=True,
+                speedup_raster_over_lambda=lam["solve_median_s"] / ras_med)
+
+
+def write_table(res, path):
+    md = table(res) + "\n" + targets_table(res["targets"])
+    with open(path, "w") as fh:
+        fh.write(f"`{res['command']}` (JSON: `experiments/peers.json`)\n\n{PREAMBLE}\n" + md)
 
 
 def main(argv=None):
@@ -679,10 +690,16 @@ def main(argv=None):
     ap.add_argument("--no-first-query", action="store_true",
                     help="skip the fresh-process first-query runs")
     ap.add_argument("--table", default=os.path.join(HERE, "peers.md"))
+    ap.add_argument("--report", metavar="JSON",
+                    help="only rewrite the table (--table) from this run's JSON output")
     ap.add_argument("--child", choices=("jaxfield", "ompl"), help=argparse.SUPPRESS)
     ap.add_argument("--child-map", help=argparse.SUPPRESS)
     ap.add_argument("--child-cache", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.report:
+        with open(args.report) as fh:
+            write_table(json.load(fh), args.table)
+        return
     # this process measures compilation: JAX's persistent cache stays off here
     # (the fresh-process runs turn it on explicitly where they measure it)
     jax.config.update("jax_enable_compilation_cache", False)
@@ -738,9 +755,7 @@ def main(argv=None):
         log(f"location {res['location']}")
     res["targets"] = targets(res)
     res["total_wall_s"] = time.perf_counter() - t_all
-    md = table(res) + "\n" + targets_table(res["targets"])
-    with open(args.table, "w") as fh:
-        fh.write(f"`{res['command']}` (JSON: `experiments/peers.json`)\n\n{PREAMBLE}\n" + md)
+    write_table(res, args.table)
     json.dump(res, json_out, indent=2, default=float)
     json_out.write("\n")
     json_out.flush()

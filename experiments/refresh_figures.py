@@ -95,6 +95,11 @@ def ms(x):
     return f"{v:.3g}" if v < 1000 else f"{v:.0f}"
 
 
+def dur(x):
+    """a duration with its unit: ms below 1 s, else s (3 significant digits)."""
+    return f"{ms(x)} ms" if x < 1 else f"{x:.3g} s"
+
+
 def span(vals, fmt):
     lo, hi = min(vals), max(vals)
     a, b = fmt(lo), fmt(hi)
@@ -340,8 +345,8 @@ def _peers_summary(A):
         f"query against RRTConnect's {span([o['per_query_amortised_incl_setup_s'] for o in rc.values()], ms)} ms "
         f"(mean, checker set-up included): ahead on "
         f"{sum(J[k]['per_query_amortised_incl_compile_s'] < rc[k]['per_query_amortised_incl_setup_s'] for k in M)} "
-        f"maps of {len(M)}. One query alone (warm): "
-        f"{span([j['one_query_warm_s'] for j in J.values()], ms)} ms.")
+        f"of {len(M)} maps. One query alone (warm): "
+        f"{span([j['one_query_warm_s'] for j in J.values()], dur)}.")
     if fq:
         nc = [f["jaxfield_no_cache"]["latency_s"] for f in fq.values()]
         c2 = [f["jaxfield_cache_second_process"]["latency_s"] for f in fq.values()]
@@ -373,20 +378,22 @@ def _peers_summary(A):
             f"* **OMPL's checker**: the exact bitmap checker made RRTConnect "
             f"{span([v['speedup_raster_over_lambda'] for v in lam.values()], lambda x: f'{x:.1f}')}x "
             f"faster than the per-state `shapely.contains_xy` lambda of earlier runs "
-            f"(median {span([v['lambda_median_s'] for v in lam.values()], ms)} ms -> "
-            f"{span([v['raster_median_s'] for v in lam.values()], ms)} ms on the same queries).")
+            f"(median solve {span([v['lambda_median_s'] for v in lam.values()], ms)} ms over "
+            f"the first {_ompl(next(iter(M.values())), 'RRTConnect', 'lambda')['n_queries']} "
+            f"queries -> {span([v['raster_median_s'] for v in lam.values()], ms)} ms over "
+            f"{'the same' if all(v.get('same_queries') for v in lam.values()) else 'all ' + str(rc[next(iter(M))]['n_queries'])}).")
     j5 = [J[k]["build_s"] * 5 <= fine[k]["precompute_s"] for k in M]
     b.append(
         f"* **Build** (warm, median of 3): {span([j['build_s'] for j in J.values()], ms)} ms; "
         f"scikit-fmm's h = 0.02 precompute, timed the same way: "
         f"{span([s['precompute_s'] for s in fine.values()], ms)} ms; >= 5x faster on "
-        f"{sum(j5)} maps of {len(j5)}.")
+        f"{sum(j5)} of {len(j5)} maps.")
     ev = [J[k]["eval_points_per_s"] >= fine[k]["eval_points_per_s"] for k in M]
     b.append(
         f"* **Evaluation** with location at uniform points of each map's box: "
         f"{span([j['eval_points_per_s'] for j in J.values()], mps)} M pts/s against scikit-fmm's "
         f"interpolated gradient {span([s['eval_points_per_s'] for s in fine.values()], mps)} M "
-        f"pts/s (h = 0.02, warm): ahead on {sum(ev)} maps of {len(ev)}.")
+        f"pts/s (h = 0.02, warm): ahead on {sum(ev)} of {len(ev)} maps.")
     loc = d.get("location")
     if loc:
         b.append(
