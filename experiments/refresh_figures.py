@@ -621,6 +621,102 @@ def _nd_boxes(A):
     return "\n".join(rows)
 
 
+# ----------------------------------------------------------------------------- tuning
+
+TUNE = ("experiments/results/tune_quality.json", "experiments/results/tune_quality_b.json",
+        "experiments/results/tune_quality_c.json")
+_ORDER = dict(objective=("bending", "control_effort", "length"), method=("convex", "triangles"),
+              map=("u_trap", "spiral", "maze", "office", "clutter50", "clutter400"))
+
+
+def _rank(kind, v):
+    order = _ORDER[kind]
+    return order.index(v) if v in order else len(order)
+
+
+@figure("tune-table", *TUNE)
+def _tune_table(A):
+    """Every (map, method, objective) run; a later file's run replaces an earlier one."""
+    runs = {}
+    for f in TUNE:
+        for r in A(f)["runs"]:
+            runs[(r["map"], r["method"], r["objective"])] = r
+    keys = sorted(runs, key=lambda k: (_rank("objective", k[2]), _rank("method", k[1]),
+                                       _rank("map", k[0])))
+    rows = ["| map | method | cells | tuned for | total bending, default → tuned | corridor "
+            "floor (max possible reduction) | length / shortest, median | control effort | "
+            "success | polylines clipping (depth) | iterates certified | non-finite grad. steps "
+            "| tune time |", "|" + "---|" * 13]
+    for k in keys:
+        r = runs[k]
+        b, a = r["default"], r["tuned"]
+        nf = r.get("steps_with_nonfinite_gradients")
+        rows.append(
+            f"| {r['map']} | {r['method']} | {r['cells']} | {r['objective']} | "
+            f"{b['bending']:.2f} → {a['bending']:.2f} (**{-100 * r['bending_reduction']:+.0f}%**) | "
+            f"{r['corridor_bending']:.2f} ({100 * (1 - r['corridor_bending'] / b['bending']):.0f}%) | "
+            f"{b['length_over_shortest_median']:.3f} → {a['length_over_shortest_median']:.3f} | "
+            f"{b['control_effort']:.1f} → {a['control_effort']:.1f} "
+            f"({-100 * r['control_effort_reduction']:+.0f}%) | {100 * a['success']:.0f}% | "
+            f"{a['collisions']} ({a['max_chord_clip']:.0e}), {a['states_outside']} states | "
+            f"{r['iterates_certified']} / {r['adam_steps'] + 1} {'✓' if a['certified'] else '✗'} | "
+            f"{'-' if nf is None else nf} | {r['tune_seconds']:.0f} s |")
+    return "\n".join(rows)
+
+
+# ----------------------------------------------------------------------- wheeled robots
+
+TRACK = "experiments/wheeled_targets_track.json"
+APPROX = "experiments/wheeled_targets_approx_replay.json"
+_WMAPS = dict(office="office", maze="maze 6 x 6", clutter50="clutter, 50 obstacles")
+
+
+@figure("wheeled-tracking-table", TRACK)
+def _wheeled_tracking(A):
+    import math
+
+    rows = ["| map | radius / margin | reached | collisions | min clearance | median time to "
+            "goal | wall (incl. compile) |", "|---|---|---|---|---|---|---|"]
+    default_align = A(TRACK)["model"]["align"]
+    for r in A(TRACK)["tracking"]:
+        align = r["model"]["align"]
+        note = ("" if abs(align - default_align) < 1e-9
+                else f" (align = π/{round(math.pi / align)})")
+        rows.append(
+            f"| {_WMAPS.get(r['map'], r['map'])} | {r['radius']:.2f} / {r['margin']:.3f}{note} | "
+            f"**{100 * r['reached']:.0f} %** | **{r['collisions']}** | {r['min_clearance']:.3f} m | "
+            f"{r['median_time_to_goal_s']:.1f} s | {r['seconds_incl_compile']:.0f} s |")
+    return "\n".join(rows)
+
+
+@figure("wheeled-approximation-table", APPROX)
+def _wheeled_approx(A):
+    rows = ["| map | steering | feasible & collision-free | max side slip | max curvature | "
+            "median / max time | median / max cusps |", "|---|---|---|---|---|---|---|"]
+    for r in A(APPROX)["approximation"]:
+        rs = r["steering"] == "reeds-shepp"
+        steer = f"Reeds–Shepp, r_min = {r['r_min']:g}" if rs else r["steering"]
+        ok = r["feasible"] - r["collisions"]
+        slip = (f"{r['max_lateral_slip_m']:.0e}".replace("e-0", "e-") + " m"
+                + ("" if rs else " (sampling)"))
+        curv = f"{r['max_curvature']:.4f} (≤ 1/r_min)" if rs else "—"
+        rows.append(
+            f"| {r['map']} | {steer} | **{ok} / {r['n']}** | {slip} | {curv} | "
+            f"**{r['median_seconds']:.1f} s** / {r['max_seconds']:.1f} s | "
+            f"{r['median_maneuvers']:g} / {r['max_maneuvers']} |")
+    return "\n".join(rows)
+
+
+@figure("wheeled-replay", APPROX)
+def _wheeled_replay(A):
+    f = A(APPROX)["feedback_vs_replay"]
+    n = f["n"]
+    return (f"closed loop {round(f['closed_loop_reached'] * n)} / {n} reached, "
+            f"{f['closed_loop_collisions']} collisions; open-loop replay of the nominal inputs "
+            f"{round(f['open_loop_reached'] * n)} / {n} reached, {f['open_loop_collisions']} / {n} "
+            f"hit an obstacle")
+
+
 # ------------------------------------------------------------------ compilation cache
 
 CACHE = "experiments/results/bench_cache.json"
