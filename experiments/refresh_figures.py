@@ -717,6 +717,23 @@ def _wheeled_replay(A):
             f"hit an obstacle")
 
 
+ARM = "experiments/results/nd_arm.json"
+
+
+@figure("nd-arm", ARM)
+def _nd_arm(A):
+    d = A(ARM)
+    k, r, c = d["decompose"], d["rollout"], d["certify"]
+    return (f"{k['kept']:,} of {k['simplices']:,} Delaunay simplices kept (complex "
+            f"{k['seconds']:.0f} s: {k['configurations_checked'] / 1e6:.0f} M configurations "
+            f"checked by shapely); field {d['build_field_s']:.2f} s; the reachable cells cover "
+            f"{100 * d['coverage']['fraction']:.0f} % of sampled free configurations; "
+            f"{r['reached']} / {r['starts']} rollouts from collision-free starts in them reach the "
+            f"goal, and {r['trajectories_with_collision']} of {r['configurations_checked']:,} "
+            f"rollout configurations collide under the exact checker; `certify` "
+            f"{'ok' if c['ok'] else 'FAILED'} in {c['seconds']:.1f} s")
+
+
 # ------------------------------------------------------------------ compilation cache
 
 CACHE = "experiments/results/bench_cache.json"
