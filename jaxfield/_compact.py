@@ -55,17 +55,23 @@ def on_subset(mask, fn, inputs, outputs, compact=True, size=None):
     row is selected, so an expensive branch (global location, substeps, the step
     itself once most trajectories are done) costs in proportion to the rows that
     need it, not to the batch. Row results do not depend on the other rows.
-    Without `compact` (the reverse-differentiable path), `fn` runs on the whole
-    batch behind a batch-level `lax.cond`."""
-    if not compact:
+    Without `compact` (the reverse-differentiable path), or when one pass would
+    hold the whole batch, `fn` runs on the whole batch behind a batch-level
+    `lax.cond`."""
+    n = mask.shape[0]
+    size = subset_size(n) if size is None else int(min(n, size))
+    if not compact or size >= n:
+        # one pass over every row behind a batch-level cond. Also when a pass would
+        # hold the whole batch anyway: then gathering rows buys nothing, and for a
+        # batch of ONE row the gather is provably the identity, so XLA hoists `fn`
+        # out of the while_loop as loop-invariant and runs it even when no row is
+        # selected (a one-start rollout ran ~150x slower than a two-start one)
         def full(outs):
             got = fn(*inputs)
             sel = lambda o: mask.reshape(mask.shape + (1,) * (o.ndim - 1))  # noqa: E731
             return tuple(jnp.where(sel(o), g, o) for o, g in zip(outs, got))
 
         return jax.lax.cond(jnp.any(mask), full, lambda o: o, tuple(outputs))
-    n = mask.shape[0]
-    size = subset_size(n) if size is None else int(min(n, size))
 
     def more(state):
         return jnp.any(state[0])
