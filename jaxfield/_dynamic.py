@@ -28,7 +28,7 @@ from ._checks.sampled import free_space
 from ._errors import JaxfieldError, UnreachableCellsWarning
 from ._field.assemble import pack
 from ._field.pack import plan_arrays, shift, to_device
-from ._field.params import apply_families, default_attractors, face_slots
+from ._field.params import apply_families, default_attractors, face_slots, pad_params
 from ._field.types import Field, register_method
 from ._geometry.complex import CellComplex
 from ._geometry.decompose import decompose_polygons
@@ -83,8 +83,9 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
                       stacklevel=3)
     geom = field.geometry
     face_slot, vectors, _ = face_slots(cx, plan)
-    host = list(plan_arrays(cx, plan, face_slot, geom.max_faces))
-    host += [vectors, shift(default_attractors(cx, plan), info.origin)]
+    host = list(plan_arrays(cx, plan, face_slot, geom.max_faces, geom.n_cells))
+    att, vectors = pad_params(geom, shift(default_attractors(cx, plan), info.origin), vectors)
+    host += [vectors, att]
     nb_, slot_, ex_, kind_, fv_, att_ = to_device(host, field.dtype)
     geom = dataclasses.replace(geom, neighbor=nb_, face_slot=slot_, exit_face=ex_, cell_kind=kind_)
     params = dataclasses.replace(field.params, face_vectors=fv_, attractor=att_)

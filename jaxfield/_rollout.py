@@ -1,7 +1,7 @@
 """Integration of many trajectories dx/dt = V(x) with cell tracking.
 
 Fixed-step RK4 (or Heun, Euler) in `lax.scan` (with substeps where a step
-jumps a thin cell, see `_refined_step`). With safe stepping (the default) the
+jumps a thin cell, see `_step_compact`). With safe stepping (the default) the
 chord from the last saved state to every new state is walked through the
 complex (`segment_free`); a step whose chord would leave the free space is
 replaced by the first of dt/4, dt/16, ... whose chord stays in it (`_shorten`),
@@ -111,108 +111,73 @@ def _velocity(geom, params, points, cells):
     return row_map(lambda x, c: vector_at(geom, params, x, c), points, cells)
 
 
-def _rk4(geom, params, x, c, dt, compact=True):
-    """One RK4 step. `ok` says every stage point and the result lie in the current
-    cell or a neighbour: a step that jumps over a whole (thin) cell is suspect,
-    since the field may turn inside that cell.
+def _explicit(geom, params, x, c, dt, compact, a, w, div):
+    """One step of an explicit Runge-Kutta method whose stages are
+    `y_s = x + a_s dt k_(s-1)` (RK4, Heun, Euler), `x_new = x + (dt / div) sum_s w_s k_s`.
+    `ok` says every stage point and the result lie in the current cell or a
+    neighbour: a step that jumps over a whole (thin) cell is suspect, since the field
+    may turn inside that cell.
 
-    Stages 2-4 (y = x + a dt k_prev, tracked from the current cell) run in a
-    `fori_loop`, so the tracking code is compiled once, not three times."""
-    k1 = _velocity(geom, params, x, c)
-    a = jnp.asarray([0.5, 0.5, 1.0], x.dtype)
-    w = jnp.asarray([2.0, 2.0, 1.0], x.dtype)
+    All stages, and the tracking of the result, run in one `fori_loop` (the first
+    stage point is x itself, in its own cell; the last pass tracks x_new and
+    evaluates nothing), so the kernel and the tracking are compiled once per call
+    site, not once per stage: compile time is most of a first rollout's cost."""
+    S = len(a)
+    av, wv = jnp.asarray(a, x.dtype), jnp.asarray(w, x.dtype)
 
     def stage(s, carry):
-        k, acc, ok = carry
-        y = x + a[s] * dt * k
-        cy, oks = _track(geom, y, c, compact)
-        k = _velocity(geom, params, y, cy)
-        return k, acc + w[s] * k, ok & oks
+        k, acc, ok, _ = carry
+        y = jnp.where(s < S, x + av[jnp.minimum(s, S - 1)] * dt * k, x + (dt / div) * acc)
+        cy, oks = jax.lax.cond(s > 0, lambda yy: _track(geom, yy, c, compact),
+                               lambda yy: (c, jnp.ones(c.shape, bool)), y)
+        k = jax.lax.cond(s < S, lambda: _velocity(geom, params, y, cy), lambda: k)
+        acc = jnp.where(s < S, acc + wv[jnp.minimum(s, S - 1)] * k, acc)
+        return k, acc, ok & oks, cy
 
-    _, acc, ok = jax.lax.fori_loop(0, 3, stage, (k1, k1, jnp.ones(c.shape, bool)))
-    x_new = x + (dt / 6) * acc
-    c_new, ok5 = _track(geom, x_new, c, compact)
-    ok = ok & ok5 & jnp.all(jnp.isfinite(x_new), axis=1)
-    return x_new, c_new, ok
+    zero = jnp.zeros_like(x)
+    _, acc, ok, c_new = jax.lax.fori_loop(0, S + 1, stage,
+                                          (zero, zero, jnp.ones(c.shape, bool), c))
+    x_new = x + (dt / div) * acc
+    return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
+
+
+def _rk4(geom, params, x, c, dt, compact=True):
+    """One RK4 step (see `_explicit`)."""
+    return _explicit(geom, params, x, c, dt, compact, (0.0, 0.5, 0.5, 1.0),
+                     (1.0, 2.0, 2.0, 1.0), 6.0)
 
 
 def _heun(geom, params, x, c, dt, compact=True):
-    """One step of Heun's method (explicit trapezoid, 2nd order); `ok` as in `_rk4`."""
-    k1 = _velocity(geom, params, x, c)
-    y = x + dt * k1
-    cy, ok2 = _track(geom, y, c, compact)
-    k2 = _velocity(geom, params, y, cy)
-    x_new = x + (0.5 * dt) * (k1 + k2)
-    c_new, ok3 = _track(geom, x_new, c, compact)
-    return x_new, c_new, ok2 & ok3 & jnp.all(jnp.isfinite(x_new), axis=1)
+    """One step of Heun's method (explicit trapezoid, 2nd order; see `_explicit`)."""
+    return _explicit(geom, params, x, c, dt, compact, (0.0, 1.0), (1.0, 1.0), 2.0)
 
 
 def _euler(geom, params, x, c, dt, compact=True):
-    """One explicit Euler step (1st order); `ok` as in `_rk4`."""
-    x_new = x + dt * _velocity(geom, params, x, c)
-    c_new, ok = _track(geom, x_new, c, compact)
-    return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
+    """One explicit Euler step (1st order; see `_explicit`)."""
+    return _explicit(geom, params, x, c, dt, compact, (0.0,), (1.0,), 1.0)
 
 
 INTEGRATORS = {"rk4": _rk4, "heun": _heun, "euler": _euler}
 
 
-def _substeps(geom, params, x, c, dt, n, method=_rk4, compact=True):
-    """n steps of dt/n (`n` may be traced); a substep that would leave the free
-    space is not taken."""
-    h = dt / (n if isinstance(n, int) else jnp.asarray(n, x.dtype))
+def _substeps(geom, params, x, c, h, n, method=_rk4, compact=True, taken=False):
+    """n steps of h (`h`, `n` may be traced); a substep that would leave the free
+    space is not taken. Returns `(x, c, ok)` (ok: every substep's tracking was), and
+    with `taken` also whether every substep was taken."""
 
     def body_h(_, carry):
-        x, c, ok_all = carry
+        x, c, ok_all, in_all = carry
         x1, c1, ok = method(geom, params, x, c, h, compact)
         inside = (c1 >= 0) & jnp.all(jnp.isfinite(x1), axis=1)
-        return jnp.where(inside[:, None], x1, x), jnp.where(inside, c1, c), ok_all & ok
+        return (jnp.where(inside[:, None], x1, x), jnp.where(inside, c1, c), ok_all & ok,
+                in_all & inside)
 
-    return jax.lax.fori_loop(0, n, body_h, (x, c, jnp.ones(c.shape, bool)))
-
-
-def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, compact=True):
-    """One step of dt; trajectories whose step is suspect (left the free space,
-    or jumped past the neighbours of the current cell - a step too long for a thin
-    cell or a sharp corner) are redone with 8, 64, then 512 substeps (cells thinner
-    than dt/512 can still stall a trajectory: it is then not `reached`). Each retry runs
-    on the suspect rows only (`on_subset`), so it costs nothing unless some
-    trajectory needs it. A substep that would leave the free space is not taken.
-    The substeps keep the step's time but not its chord: `_safe_step` checks that."""
-    # tracking is compacted in both modes (it carries no gradient, see `_track`);
-    # `compact` decides whether the substep retries (which do) are
-    x1, c1, ok = method(geom, params, x, c, dt, True)
-
-    # the refinement levels in a fori_loop with a traced substep count: the
-    # substep code is compiled once for all levels. The redone rows are few:
-    # plain (uncompacted) tracking inside keeps the compiled program small
-    def level(i, state):
-        x1, c1, ok = state
-        n = jnp.asarray(refine)[i]
-        bad = ~ok & (c >= 0)
-        redo = lambda xb, cb: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
-        return on_subset(bad, redo, (x, c), (x1, c1, ok), compact)
-
-    if compact:
-        x1, c1, _ = jax.lax.fori_loop(0, len(refine), level, (x1, c1, ok))
-    else:
-        # reverse-differentiable: each level is one fixed-size pass over the first
-        # suspect rows (static substep counts: fori_loops with static bounds are
-        # scans). A suspect row that no pass took, and that left the free space,
-        # stays where it is for this step
-        rows = x.shape[0]
-        for n, share in zip(refine, (8, 32, 128)):
-            bad = ~ok & (c >= 0)
-            redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt, n, method, False)  # noqa: E731
-            (x1, c1, ok), _ = on_subset_once(bad, redo, (x, c), (x1, c1, ok),
-                                             max(4, -(-rows // share)))
-        lost = (c1 < 0) & (c >= 0)
-        x1 = jnp.where(lost[:, None], x, x1)
-        c1 = jnp.where(lost, c, c1)
-    return x1, c1
+    ones = jnp.ones(c.shape, bool)
+    x, c, ok, took = jax.lax.fori_loop(0, n, body_h, (x, c, ones, ones))
+    return (x, c, ok, took) if taken else (x, c, ok)
 
 
-#: the shortened steps tried, as fractions of dt (then: stay put for this step)
+#: the shortened steps safe stepping tries, as fractions of dt (then: wait this step)
 SHORTEN = (4, 16, 64, 256)
 
 
@@ -220,11 +185,77 @@ def _chords_free(geom, a, ca, b, cb):
     return jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0))(geom, a, ca, b, cb)
 
 
+def _step_compact(geom, params, x, c, a, ca, dt, refine, method, safe):
+    """One step of dt for the still-moving rows (the compact, early-stopping path).
+
+    After the full step, rows whose step is suspect for accuracy (a stage left the
+    free space or jumped past the neighbours of the current cell: a step too long
+    for a thin cell or a sharp corner) are redone with `refine` substeps (8, 64,
+    512: the same time dt; cells thinner than dt/512 can still stall a
+    trajectory). With `safe`, rows whose chord from the anchor `a` (the last saved
+    state, in cell `ca`) to the new state leaves the free space are then redone as
+    ONE step of dt/4, dt/16, dt/64, dt/256 (`SHORTEN`), the first whose chord is
+    free, else they wait for this step. All levels are one `fori_loop` with a
+    traced (step, count) table over one `on_subset`, so the retry code is compiled
+    once and costs nothing unless some row needs it. Returns `(x1, c1, shortened)`.
+    """
+    x1, c1, ok = method(geom, params, x, c, dt, True)
+    ones = jnp.ones(c.shape, bool)
+    fr = _chords_free(geom, a, ca, x1, c1) if safe else ones
+    short = tuple(SHORTEN) if safe else ()
+    counts = jnp.asarray(tuple(refine) + (1,) * len(short), jnp.int32)
+    div = jnp.asarray(tuple(refine) + short, x.dtype)
+    accuracy = jnp.asarray((True,) * len(refine) + (False,) * len(short))
+
+    def level(i, state):
+        x1, c1, ok, fr, cut = state
+        acc = accuracy[i]
+        sel = (c >= 0) & jnp.where(acc, ~ok, ~fr)
+
+        def redo(xb, cb, ab, cab, x1b, c1b, okb, frb, cutb):
+            xs, cs, oks, took = _substeps(geom, params, xb, cb, dt / div[i], counts[i], method,
+                                          False, taken=True)
+            frs = _chords_free(geom, ab, cab, xs, cs) if safe else jnp.ones(cb.shape, bool)
+            # an accuracy retry replaces the step; a short one only if it was taken
+            # (stayed in the free space) and its chord is free
+            take = acc | (frs & took)
+            return (jnp.where(take[:, None], xs, x1b), jnp.where(take, cs, c1b),
+                    jnp.where(acc, oks, okb), jnp.where(take, frs, frb), cutb | (take & ~acc))
+
+        return on_subset(sel, redo, (x, c, a, ca, x1, c1, ok, fr, cut), (x1, c1, ok, fr, cut))
+
+    x1, c1, _, fr, cut = jax.lax.fori_loop(0, len(refine) + len(short), level,
+                                           (x1, c1, ok, fr, ~ones))
+    if safe:  # no short step kept the chord free: wait for this step
+        wait = (c >= 0) & ~fr
+        x1, c1, cut = jnp.where(wait[:, None], x, x1), jnp.where(wait, c, c1), cut | wait
+    return x1, c1, cut
+
+
+def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4):
+    """The reverse-differentiable form of `_step_compact`'s accuracy retries (the
+    fixed-length scan of `stop_when_done=False`): each level is one fixed-size pass
+    over the first suspect rows (static substep counts: fori_loops with static
+    bounds are scans). A suspect row that no pass took, and that left the free
+    space, stays where it is for this step."""
+    # tracking is compacted (it carries no gradient, see `_track`); the retries are not
+    x1, c1, ok = method(geom, params, x, c, dt, True)
+    rows = x.shape[0]
+    for n, share in zip(refine, (8, 32, 128)):
+        bad = ~ok & (c >= 0)
+        redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt / n, n, method, False)  # noqa: E731
+        (x1, c1, ok), _ = on_subset_once(bad, redo, (x, c), (x1, c1, ok),
+                                         max(4, -(-rows // share)))
+    lost = (c1 < 0) & (c >= 0)
+    return jnp.where(lost[:, None], x, x1), jnp.where(lost, c, c1)
+
+
 def _shorten(geom, params, x, c, a, ca, dt, method, levels=SHORTEN):
-    """The first single step of dt/4, dt/16, ... (`levels`) from x whose chord from
-    the anchor `a` (in cell `ca`) is free; rows where none is stay at x. A step of h
-    moves at most h (|V| <= 1), so with the anchor at x (every state saved) a short
-    enough step always stays in x's cell and is taken."""
+    """The reverse-differentiable form of safe stepping's short steps: the first
+    single step of dt/4, dt/16, ... (`levels`) from x whose chord from the anchor `a`
+    (in cell `ca`) is free; rows where none is stay at x. A step of h moves at most h
+    (|V| <= 1), so with the anchor at x (every state saved) a short enough step
+    always stays in x's cell and is taken."""
     fr = jnp.asarray(levels, x.dtype)
 
     def level(i, state):  # a fori_loop with static bounds: a scan, differentiable
@@ -237,14 +268,14 @@ def _shorten(geom, params, x, c, a, ca, dt, method, levels=SHORTEN):
     return x1, c1
 
 
-def _safe_step(geom, params, x, c, a, ca, dt, refine, method, compact=True):
-    """`_refined_step`, then safe stepping: rows whose chord from the anchor (the last
-    saved state `a`, in cell `ca`) to the new state leaves the free space are
-    shortened (`_shorten`, on those rows only). Returns `(x1, c1, shortened)`."""
-    x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, compact=compact)
+def _safe_step(geom, params, x, c, a, ca, dt, refine, method):
+    """Safe stepping on the reverse-differentiable path: `_refined_step`, then rows
+    whose chord from the anchor leaves the free space are shortened (`_shorten`, one
+    batch-level `lax.cond`). Returns `(x1, c1, shortened)`."""
+    x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method)
     bad = (c >= 0) & ~_chords_free(geom, a, ca, x1, c1)
     redo = lambda xb, cb, ab, cab: _shorten(geom, params, xb, cb, ab, cab, dt, method)  # noqa: E731
-    x1, c1 = on_subset(bad, redo, (x, c, a, ca), (x1, c1), compact)
+    x1, c1 = on_subset(bad, redo, (x, c, a, ca), (x1, c1), False)
     return x1, c1, bad
 
 
@@ -273,9 +304,11 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
     n = starts.shape[0]
 
     def advance(x, c, a, ca):
+        if compact:
+            return _step_compact(geom, params, x, c, a, ca, dt, refine, method, safe)
         if safe:
-            return _safe_step(geom, params, x, c, a, ca, dt, refine, method, compact)
-        x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, compact=compact)
+            return _safe_step(geom, params, x, c, a, ca, dt, refine, method)
+        x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method)
         return x1, c1, jnp.zeros(c.shape, bool)
 
     def step(carry, k):
@@ -394,7 +427,7 @@ def _rollout_specs(spec):
 
 def _concat(parts, n):
     """Rollouts of consecutive chunks as one Rollout of the first n trajectories."""
-    cat = lambda *a: jnp.concatenate(a, axis=0)[:n]  # noqa: E731
+    cat = lambda *a: (a[0] if len(a) == 1 else jnp.concatenate(a, axis=0))[:n]  # noqa: E731
     return Rollout(
         cat(*[r.positions for r in parts]),
         cat(*[r.cells for r in parts]),
@@ -461,7 +494,7 @@ def rollout(
     `safe=False` gives plain fixed steps (the chord between saved states may then
     cut a corner the integral curve goes around).
     """
-    from ._field.evaluate import _foreign, _mesh_for, _points
+    from ._field.evaluate import _foreign, _mesh_for, _points, pad_batch
 
     if _foreign(field):
         return field._jf_rollout(starts, dt, steps, goal_tol=goal_tol, save_every=save_every,
@@ -489,17 +522,20 @@ def rollout(
                   integrator=integrator, summary_only=bool(summary_only), safe=bool(safe))
     m = _mesh_for(mesh, x)
 
+    arrays = field.arrays()   # compiled code shared by every map of the same shapes
+
     def run(batch):
         if m is None:
-            return _rollout(field, batch, dt_a, tol_a, **static)
+            return _rollout(arrays, batch, dt_a, tol_a, **static)
         from ._shard import sharded_call
 
-        return sharded_call(_rollout_body, m, field, (batch,), (dt_a, tol_a),
+        return sharded_call(_rollout_body, m, arrays, (batch,), (dt_a, tol_a),
                             out_specs=_rollout_specs, static=tuple(static.items()))
 
     n = x.shape[0]
     if chunk_size is None or chunk_size >= n:
-        out = run(x)
+        # NaN rows up to a bucketed batch (located nowhere: they never move)
+        out = run(x) if m is not None else _concat([run(pad_batch(x, jnp.nan))], n)
         if progress is not None:
             jax.block_until_ready(out.reached)
             progress(n, n)

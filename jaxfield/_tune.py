@@ -49,7 +49,7 @@ import jax.numpy as jnp
 
 from ._errors import StartError
 from ._field.evaluate import _points
-from ._field.pack import shift
+from ._field.pack import pad_rows, shift
 from .losses import resolve as resolve_loss
 from ._field.params import slot_constraints
 from ._field.types import CELL_INTERMEDIATE, Field, FieldParams
@@ -241,6 +241,12 @@ def parameterize(field: Field, *, depth: float = 2.0, margin: float = 0.05,
     m = np.minimum(margin, 0.5 * av0)
     fc = 0.75 * v0
     sigma = np.where(amask, np.einsum("skd,sd->sk", fA, fc) - m, np.inf)
+    # the packed arrays' bucketed rows (see `_field.pack.bucket`): padded cells are not
+    # tuned, padded slots have no constraint and the centre 0 (their vector stays 0)
+    Cp, Sp = field.geometry.n_cells, field.params.face_vectors.shape[0]
+    A, s, center = pad_rows(A, Cp, 0.0), pad_rows(s, Cp, np.inf), pad_rows(center, Cp, 0.0)
+    scale, free = pad_rows(scale, Cp, 1.0), pad_rows(free, Cp, False)
+    fA, fc, sigma = pad_rows(fA, Sp, 0.0), pad_rows(fc, Sp, 0.0), pad_rows(sigma, Sp, np.inf)
     dtype = field.dtype
     j = lambda a, t=dtype: jnp.asarray(a, t)  # noqa: E731
     return Parameterization(

@@ -394,13 +394,17 @@ def certify(field: Field) -> Certificate:
     # the complex is in the user's frame, the packed arrays in the field's
     origin = np.zeros(N.shape[2]) if field.info.origin is None else np.asarray(field.info.origin)
 
+    # the arrays may hold padding rows beyond the complex's cells (never reachable)
+    if cx is not None and cx.n_cells > C:
+        raise ValueError(f"the field's complex has {cx.n_cells} cells but its arrays only {C}")
+
     def verts(c):
-        if cx is not None and cx.n_cells == C:
+        if cx is not None and c < cx.n_cells:
             return np.asarray(cx.vertices[c], dtype=np.float64) - origin
         return None
 
     def face_verts(c, j):
-        if cx is not None and cx.n_cells == C:
+        if cx is not None and c < cx.n_cells:
             return np.asarray(cx.face_vertices[c][j], dtype=np.float64) - origin
         return None
 

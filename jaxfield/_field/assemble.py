@@ -8,7 +8,7 @@ import time
 from .._geometry.complex import CellComplex
 from .._plan import Plan
 from .pack import choose_origin, pack_geometry, shift, to_device
-from .params import default_attractors, face_slots
+from .params import default_attractors, face_slots, pad_params
 from .types import Field, FieldInfo, FieldParams, float_dtype
 
 __all__ = ["pack"]
@@ -40,7 +40,8 @@ def pack(
     geom, goal_radius = pack_geometry(cx, plan, slot, goal_radius=goal_radius,
                                       buckets_per_cell=buckets_per_cell, grid=grid, dtype=dtype,
                                       origin=origin)
-    att, fv = to_device([shift(default_attractors(cx, plan), origin), vectors], dtype)
+    att, fv = to_device(pad_params(geom, shift(default_attractors(cx, plan), origin), vectors),
+                        dtype)
     seconds = dict(build_seconds or {})
     seconds["pack"] = time.perf_counter() - t0
     info = FieldInfo(

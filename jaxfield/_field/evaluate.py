@@ -85,6 +85,25 @@ _evaluate_cells = jax.jit(_evaluate_cells_body)
 _evaluate = jax.jit(_evaluate_body)
 
 
+def batch_rows(n: int) -> int:
+    """The padded length of a batch of `n` rows: a power of two up to 16, then a
+    multiple of an eighth of the next power of two below (at most 12.5 % padding),
+    so that batches of similar size share compiled code."""
+    if n <= 16:
+        return max(1, 1 << max(0, n - 1).bit_length())
+    step = 1 << (n.bit_length() - 4)
+    return -(-n // step) * step
+
+
+def pad_batch(a, fill):
+    """`a (N, ...)` padded with `fill` rows up to `batch_rows(N)` (device side)."""
+    n = a.shape[0]
+    m = batch_rows(n)
+    if m == n:
+        return a
+    return jnp.concatenate([a, jnp.full((m - n,) + a.shape[1:], fill, a.dtype)])
+
+
 def _foreign(field) -> bool:
     """True for a field type other than the packed polygonal `Field` (e.g. a CAD
     field) that implements the public functions itself: it provides
@@ -124,11 +143,11 @@ def locate(field: Field, points, *, mesh=None) -> jax.Array:
     p, lead = _points(field, points)
     m = _mesh_for(mesh, p)
     if m is None:
-        c = _locate(field, p)
+        c = _locate(field.arrays(), pad_batch(p, jnp.nan))[: p.shape[0]]
     else:
         from .._shard import sharded_call
 
-        c = sharded_call(_locate_body, m, field, (p,))
+        c = sharded_call(_locate_body, m, field.arrays(), (p,))
     return c.reshape(lead) if len(lead) != 1 else c
 
 
@@ -150,13 +169,16 @@ def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
         if c.shape[0] != p.shape[0]:
             raise ValueError(f"cells must have shape {lead}, got {tuple(jnp.shape(cells))}")
     m = _mesh_for(mesh, p, c)
+    arrays = field.arrays()
     if m is None:
-        v = _evaluate(field, p) if c is None else _evaluate_cells(field, p, c)
+        n, pp = p.shape[0], pad_batch(p, jnp.nan)
+        v = (_evaluate(arrays, pp) if c is None else
+             _evaluate_cells(arrays, pp, pad_batch(c, -1)))[:n]
     else:
         from .._shard import sharded_call
 
         if c is None:
-            v = sharded_call(_evaluate_body, m, field, (p,))
+            v = sharded_call(_evaluate_body, m, arrays, (p,))
         else:
-            v = sharded_call(_evaluate_cells_body, m, field, (p, c))
+            v = sharded_call(_evaluate_cells_body, m, arrays, (p, c))
     return v.reshape(*lead, field.dim) if len(lead) != 1 else v

@@ -17,13 +17,29 @@ from .._plan import Plan
 from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
 __all__ = ["round_faces", "build_grid", "plan_arrays", "pack_geometry", "goal_distances",
-           "to_device", "choose_origin", "shift"]
+           "to_device", "choose_origin", "shift", "bucket", "pad_rows"]
 
 
 def round_faces(f: int) -> int:
     """Face slots per cell: the largest face count rounded up to a multiple of 4,
     so maps of similar cells share compiled code."""
     return max(4, -(-int(f) // 4) * 4)
+
+
+def bucket(n: int, minimum: int = 8) -> int:
+    """The padded size of `n` rows: the next power of two (at least `minimum`), so
+    that maps of similar size share compiled code (the cost: up to twice the rows
+    of the cell tables, which only take memory: padded cells are never visited)."""
+    return max(int(minimum), 1 << max(0, int(n) - 1).bit_length())
+
+
+def pad_rows(a, rows: int, fill=0):
+    """`a` with rows of `fill` appended up to `rows` (host side)."""
+    a = np.asarray(a)
+    if a.shape[0] >= rows:
+        return a
+    pad = np.full((rows - a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
+    return np.concatenate([a, pad])
 
 
 def to_device(arrays, dtype):
@@ -198,20 +214,46 @@ def _breakpoints(cx: CellComplex, max_buckets: int, per_axis: int = 64, per_cell
     return out
 
 
-def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: int):
+def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: int,
+                rows: int | None = None):
     """The padded arrays of `FieldGeometry` that change with the plan (host side):
     `neighbor (C, F)`, `face_slot (C, F)`, `exit_face (C,)` and `cell_kind (C,)`
     (intermediate, goal or unreachable; constant cell fields are set by
-    `params.apply_families`)."""
+    `params.apply_families`), with `rows` >= C cell rows (padded cells unreachable)."""
     C, F = cx.n_cells, int(max_faces)
+    R = C if rows is None else int(rows)
     fc, fl = cx.face_cell, cx.face_local
-    neighbor = np.full((C, F), -1, dtype=np.int64)
-    slot = np.zeros((C, F), dtype=np.int64)
+    neighbor = np.full((R, F), -1, dtype=np.int64)
+    slot = np.zeros((R, F), dtype=np.int64)
     neighbor[fc, fl] = cx.face_neighbor
     slot[fc, fl] = face_slot
-    kind = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
+    kind = np.full(R, CELL_UNREACHABLE, dtype=np.int64)
+    kind[:C] = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
     kind[plan.goal_cell] = CELL_GOAL
-    return neighbor, slot, np.asarray(plan.exit_face), kind
+    return neighbor, slot, pad_rows(plan.exit_face, R, -1), kind
+
+
+def _cols(a, cols: int, fill):
+    a = np.asarray(a)
+    if a.shape[1] >= cols:
+        return a
+    return np.concatenate([a, np.full((a.shape[0], cols - a.shape[1]), fill, a.dtype)], axis=1)
+
+
+def _bucket_grid(grid: dict, cell_rows: int):
+    """The grid's tables padded to bucketed shapes (rows of candidates to a power of
+    two, at least 4 per cell row - the default grid has about 2 buckets per cell -,
+    candidate columns to even counts, overflow columns (searched only for the points
+    the first columns miss) to a power of two, at least 8, so maps with and without
+    crowded buckets run the same program, breakpoints to a power of two);
+    -1 candidates and +inf breakpoints are never selected."""
+    cells, over, edges = grid["cells"], grid["overflow"], grid["edges"]
+    rows = bucket(max(cells.shape[0], 4 * cell_rows))
+    cells = _cols(pad_rows(cells, rows, -1), -(-cells.shape[1] // 2) * 2, -1)
+    over = _cols(pad_rows(over, rows, -1), bucket(over.shape[1], 8), -1)
+    if edges.shape[1]:
+        edges = _cols(edges, bucket(edges.shape[1], 2), np.inf)
+    return cells, over, edges
 
 
 def pack_geometry(
@@ -236,7 +278,7 @@ def pack_geometry(
     the host, then one cast). Returns the geometry and the goal radius used.
     """
     dtype = float_dtype() if dtype is None else dtype
-    n_cells, d = cx.n_cells, cx.dim
+    n_cells, d = bucket(cx.n_cells), cx.dim   # padded cells: no faces, unreachable
     F = round_faces(cx.face_counts.max())
     fc, fl = cx.face_cell, cx.face_local
     normals = np.zeros((n_cells, F, d))
@@ -247,7 +289,7 @@ def pack_geometry(
     offsets[fc, fl] = cx.face_offset if origin is None else cx.face_offset - cx.face_normal @ origin
     mask[fc, fl] = True
     weight[fc, fl] = 1.0
-    neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F)
+    neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F, n_cells)
     g, goal = plan.goal_cell, plan.goal
     gd = goal_distances(cx, plan)
     weight[g, : len(gd)] = 1.0 / gd
@@ -268,9 +310,10 @@ def pack_geometry(
              "exit_face", "cell_kind", "goal", "goal_radius", "locate_tol", "grid_lo",
              "grid_inv_h", "grid_shape", "grid_strides", "grid_cells", "grid_overflow",
              "grid_edges")
-    edges = grid["edges"] if origin is None else grid["edges"] - origin[:, None]
+    cells, over, edges = _bucket_grid(grid, n_cells)
+    edges = edges if origin is None else edges - origin[:, None]
     host = (normals, offsets, mask, weight, neighbor, slot, exit_face, kind, shift(goal, origin),
             np.float64(goal_radius), np.float64(tol), shift(grid["lo"], origin), grid["inv_h"],
-            grid["shape"], grid["strides"], grid["cells"], grid["overflow"], edges)
+            grid["shape"], grid["strides"], cells, over, edges)
     geom = FieldGeometry(**dict(zip(names, to_device(host, dtype))))
     return geom, float(goal_radius)

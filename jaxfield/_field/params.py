@@ -43,12 +43,13 @@ from __future__ import annotations
 import numpy as np
 
 from .._geometry.complex import CellComplex
-from .pack import shift, to_device
+from .pack import pad_rows, shift, to_device
 from .._plan import Plan
 from .types import CELL_CONSTANT, CELL_INTERMEDIATE
 
 __all__ = ["FACE_FIELDS", "CELL_FIELDS", "DEFAULT_OPTIONS", "face_slots", "default_attractors",
-           "face_vectors", "slot_constraints", "attractors", "admissible", "apply_families"]
+           "face_vectors", "slot_constraints", "attractors", "admissible", "apply_families",
+           "pad_params"]
 
 FACE_FIELDS = ("normal", "toward-exit", "away-from-exit", "centroid")
 CELL_FIELDS = ("exit-centroid", "exit-point", "beyond-exit", "constant")
@@ -254,13 +255,28 @@ def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, ex
     return (att, constant) if return_constant else att
 
 
-def _user_array(value, like, name: str, meaning: str) -> np.ndarray:
-    """A user-supplied parameter array, float64, checked against the packed shape."""
+def pad_params(geom, attractor, face_vectors):
+    """Parameter arrays of the complex's own sizes (C cells, S slots) padded to the
+    packed field's bucketed rows (see `pack.bucket`): padded rows are 0, never read."""
+    return (pad_rows(np.asarray(attractor), geom.n_cells, 0.0),
+            pad_rows(np.asarray(face_vectors), slot_rows(geom, len(face_vectors)), 0.0))
+
+
+def slot_rows(geom, n_slots: int) -> int:
+    """Face-vector rows of a packed field: one per face row it could have (cell rows x
+    face slots per cell), so the count follows from the geometry's bucketed shapes."""
+    return max(int(n_slots), geom.n_cells * geom.max_faces)
+
+
+def _user_array(value, like, real_rows: int, name: str, meaning: str) -> np.ndarray:
+    """A user-supplied parameter array, float64, of `real_rows` rows (the complex's
+    own count) or of the packed shape (padding included), checked."""
     arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != tuple(like.shape):
-        raise ValueError(f"{name} array must have shape {tuple(like.shape)} ({meaning}), "
-                         f"got {arr.shape}")
-    return arr
+    shapes = {tuple(like.shape), (real_rows,) + tuple(like.shape[1:])}
+    if arr.shape not in shapes:
+        raise ValueError(f"{name} array must have shape {(real_rows,) + tuple(like.shape[1:])} "
+                         f"({meaning}), got {arr.shape}")
+    return arr[:real_rows]
 
 
 def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None):
@@ -282,25 +298,31 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
         if face_field != "normal":
             fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
     else:
-        fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
+        fv = _user_array(face_field, params.face_vectors, len(face_slots(cx, plan)[1]),
+                         "face_field", "one row per face slot")
     geom = field.geometry
     kind = np.asarray(geom.cell_kind)
     kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
+    const_pad = np.zeros(len(kind), bool)
     origin = field.info.origin
     if isinstance(cell_field, str):
         if cell_field != "exit-centroid":
             att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
                                     depth=opts["depth"], return_constant=True)
-            kind = np.where(const, CELL_CONSTANT, kind)
+            const_pad[: len(const)] = const
+            kind = np.where(const_pad, CELL_CONSTANT, kind)
             # points move to the field's frame; constant fields' rows are directions
             att = np.where(const[:, None], att, shift(att, origin))
     else:
-        att = _user_array(cell_field, params.attractor, "cell_field", "one attractor per cell")
+        att = _user_array(cell_field, params.attractor, cx.n_cells, "cell_field",
+                          "one attractor per cell")
         att = shift(att, origin)  # the user's attractors are in the user's frame
     (kind_dev,) = to_device([kind], dtype)
     if fv is not None:
+        fv = pad_rows(fv, params.face_vectors.shape[0], 0.0)
         params = dataclasses.replace(params, face_vectors=to_device([fv], dtype)[0])
     if att is not None:
+        att = pad_rows(att, params.attractor.shape[0], 0.0)
         params = dataclasses.replace(params, attractor=to_device([att], dtype)[0])
     options = dict(field.info.options)
     options.update(

@@ -86,6 +86,7 @@ class FieldGeometry:
 
     @property
     def n_cells(self) -> int:
+        """Cell rows of the arrays, padding included (`Field.n_cells` is the real count)."""
         return self.normals.shape[0]
 
     @property
@@ -115,8 +116,14 @@ class FieldParams:
 
 @dataclass(frozen=True, eq=False)
 class FieldInfo:
-    """Host-side metadata: never traced. Compares equal to any other FieldInfo of the
-    same dimension and cell count, so a tuned or reloaded field reuses compiled code."""
+    """Host-side metadata: never traced, part of the `Field` pytree's structure.
+
+    Two FieldInfo compare equal when they describe the same complex and plan
+    objects (a tuned field, or one with new parameters, keeps its info): a function
+    jitted over a whole `Field` may read the info while tracing (a loss reading the
+    map's boundary), so a field of another map must not reuse its trace. The
+    evaluators and the rollout are jitted over the arrays alone (`Field.arrays`), so
+    every field of the same array shapes shares their compiled code."""
 
     complex: Any = None
     plan: Any = None
@@ -128,8 +135,8 @@ class FieldInfo:
     origin: Any = None
 
     def _key(self):
-        cx = self.complex
-        return (None if cx is None else (cx.dim, cx.n_cells))
+        return (id(self.complex), id(self.plan), None if self.origin is None else
+                tuple(np.asarray(self.origin).tolist()))
 
     def __eq__(self, other):
         return isinstance(other, FieldInfo) and self._key() == other._key()
@@ -159,7 +166,15 @@ class Field:
 
     @property
     def n_cells(self) -> int:
-        return self.geometry.n_cells
+        """The cells of the decomposition (the packed arrays may hold padding rows)."""
+        cx = self.info.complex
+        return self.geometry.n_cells if cx is None else cx.n_cells
+
+    def arrays(self) -> "Field":
+        """This field with empty host metadata: what the jitted evaluators and the
+        rollout trace, so that fields of different maps with the same (bucketed)
+        array shapes share compiled code."""
+        return Field(geometry=self.geometry, params=self.params, info=_BARE)
 
     @property
     def goal(self):
@@ -194,6 +209,9 @@ class Field:
         """Close/open faces `(cell, face)` between cells and replan, keeping the
         decomposition (host side). See `jaxfield.with_faces`."""
         return _upper("with_faces")(self, closed=closed, opened=opened)
+
+
+_BARE = FieldInfo()
 
 
 # Methods of `Field` implemented by higher layers (changing environments need the

@@ -443,7 +443,7 @@ def track(
                             f"({save_every}) >= 1")
     _positive("dt", dt)
     p = _poses(field, poses)
-    c = np.asarray(_locate_local(field, p[:, :2]))
+    c = np.asarray(_locate_local(field.arrays(), p[:, :2]))
     if np.any(c < 0):
         bad = np.flatnonzero(c < 0)
         raise StartError(f"{len(bad)} start pose(s) outside the field's free space, e.g. row "
@@ -454,7 +454,7 @@ def track(
     if sv < 0 or so < 0:
         raise TrackingError(f"noise standard deviations must be >= 0, got {noise}")
     dtype = field.dtype
-    r = _track_jit(field, p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
+    r = _track_jit(field.arrays(), p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
                    jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed),
                    model=model, steps=int(steps), save_every=int(save_every),
                    refine=tuple(int(n) for n in refine))
@@ -531,7 +531,7 @@ def field_curvature(field, points):
 
     if np.ndim(points) != 2 or np.shape(points)[1] != 2:
         raise TrackingError(f"points must have shape (N, 2), got {tuple(np.shape(points))}")
-    return _curv(field, _points(field, points)[0])
+    return _curv(field.arrays(), _points(field, points)[0])
 
 
 class CurvatureCheck(NamedTuple):

@@ -1,0 +1,136 @@
+"""Fuzzing of maps (hypothesis): random polygon maps and occupancy grids, shifted
+and scaled, in all three decompositions. Each map builds or raises a documented
+jaxfield error; each built field certifies, every start reaches the goal, and no
+saved state and no chord between saved states leaves the free space.
+
+A small budget runs in the default suite; `-m slow` runs a larger one. The
+packed arrays are bucketed, so most examples reuse the rollout compiled for an
+earlier one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings, strategies as st
+from shapely import affinity
+from shapely.geometry import Polygon, box
+
+import jaxfield as jf
+
+import maps
+
+METHODS = ("convex", "triangles", "trapezoids")
+FAST = settings(max_examples=6, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+SLOW = settings(max_examples=60, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@st.composite
+def polygon_maps(draw):
+    """Obstacles in [0, 10]^2: rectangles and triangles, overlapping each other,
+    touching and crossing the boundary, some tiny; long collinear runs come from
+    rectangles sharing an edge line."""
+    k = draw(st.integers(1, 9))
+    obstacles = []
+    for _ in range(k):
+        x, y = draw(st.floats(-1, 10)), draw(st.floats(-1, 10))
+        if draw(st.booleans()):
+            w, h = draw(st.floats(0.05, 3)), draw(st.floats(0.05, 3))
+            obstacles.append(box(x, y, x + w, y + h))
+        else:
+            pts = [(x, y)] + [(x + draw(st.floats(-2, 2)), y + draw(st.floats(-2, 2)))
+                              for _ in range(2)]
+            poly = Polygon(pts)
+            if poly.is_valid and poly.area > 1e-3:
+                obstacles.append(poly)
+    if draw(st.booleans()):   # a wall on a shared line: a long collinear run
+        y = draw(st.floats(2, 8))
+        obstacles += [box(0, y, 3, y + 0.3), box(3, y, 6, y + 0.3)]
+    return shapely.difference(box(0, 0, 10, 10), shapely.union_all(obstacles))
+
+
+@st.composite
+def grid_maps(draw):
+    """Occupancy grids with obstacle squares touching at corners and many one-cell holes."""
+    n = draw(st.integers(5, 12))
+    cells = draw(st.lists(st.booleans(), min_size=n * n, max_size=n * n))
+    grid = np.array(cells).reshape(n, n)
+    grid[0, 0] = False
+    return grid
+
+
+def _transform(geom, offset, scale):
+    return affinity.affine_transform(geom, [scale, 0, 0, scale, offset[0], offset[1]])
+
+
+transforms = st.sampled_from([((0.0, 0.0), 1.0), ((5e5, 5e6), 1.0), ((0.0, 0.0), 1e-3),
+                              ((-3e4, 2e3), 1e3)])
+
+
+def _check_map(free, method, offset, scale, seed):
+    """Build (or meet a documented error) and check everything a user receives."""
+    free = _transform(free, offset, scale)
+    comps = list(getattr(free, "geoms", [free]))
+    if not comps or free.is_empty:
+        return "empty"
+    largest = max(comps, key=lambda p: p.area)
+    rng = np.random.default_rng(seed)
+    try:
+        env = jf.Environment(largest, None, None)
+        goal = maps.sample_free(env, 1, seed=seed)[0]
+        env = env.with_goal(goal)
+        field = jf.build_field(env, method=method)
+    except jf.JaxfieldError:
+        return "refused"   # a documented, named error (not a crash)
+    cert = jf.certify(field)
+    assert cert.ok, cert.summary()
+    starts = maps.sample_free(env, 12, seed=int(rng.integers(1 << 30)))
+    lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
+    diag = float(np.linalg.norm(hi - lo))
+    r = jf.rollout(field, starts, dt=diag / 300, steps=4000)
+    P = np.asarray(r.positions, np.float64)
+    assert bool(np.asarray(r.reached).all()), "a start did not reach the goal"
+    inside = shapely.intersects_xy(env.free, P[..., 0], P[..., 1])
+    assert inside.all(), "a saved state outside the free space"
+    assert shapely.covered_by(shapely.linestrings(P), env.free).all(), "a chord outside"
+    return "ok"
+
+
+@FAST
+@given(free=polygon_maps(), method=st.sampled_from(METHODS), tr=transforms,
+       seed=st.integers(0, 1000))
+def test_random_polygon_maps(free, method, tr, seed):
+    _check_map(free, method, tr[0], tr[1], seed)
+
+
+@FAST
+@given(grid=grid_maps(), method=st.sampled_from(METHODS), tr=transforms,
+       seed=st.integers(0, 1000))
+def test_random_occupancy_grids(grid, method, tr, seed):
+    try:
+        env = jf.Environment.from_occupancy(grid, resolution=1.0)
+    except jf.JaxfieldError:
+        return
+    _check_map(env.free, method, tr[0], tr[1], seed)
+
+
+@pytest.mark.slow
+@SLOW
+@given(free=polygon_maps(), method=st.sampled_from(METHODS), tr=transforms,
+       seed=st.integers(0, 1000))
+def test_random_polygon_maps_many(free, method, tr, seed):
+    _check_map(free, method, tr[0], tr[1], seed)
+
+
+@pytest.mark.slow
+@SLOW
+@given(grid=grid_maps(), method=st.sampled_from(METHODS), tr=transforms,
+       seed=st.integers(0, 1000))
+def test_random_occupancy_grids_many(grid, method, tr, seed):
+    try:
+        env = jf.Environment.from_occupancy(grid, resolution=1.0)
+    except jf.JaxfieldError:
+        return
+    _check_map(env.free, method, tr[0], tr[1], seed)
