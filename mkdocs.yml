@@ -14,6 +14,7 @@ nav:
   - How the field is built: field.md
   - Higher dimensions: higher-dimensions.md
   - Guarantees: guarantees.md
+  - Reliability: reliability.md
   - Scale and multi-device: scale.md
   - Tuning path quality: tuning.md
   - Curved obstacles (CAD): cad.md
