@@ -1,7 +1,8 @@
 """End to end on the seeded maps: every start reaches the goal, nothing collides.
 
 Collisions are judged by shapely on the environment's free space, never by the
-library's own point location.
+library's own point location: every saved state and every chord between
+consecutive saved states (`helpers.collisions`).
 """
 
 import numpy as np
@@ -10,6 +11,7 @@ import shapely
 import jax.numpy as jnp
 
 import jaxfield as jf
+from helpers import collisions
 from maps import ALL_MAPS, sample_free
 
 
@@ -23,8 +25,20 @@ def run_map(env, method, n, seed=0, steps=4000):
 def assert_no_collision(env, r):
     p = np.asarray(r.positions)
     assert np.all(np.isfinite(p)), "a trajectory went NaN"
-    inside = shapely.intersects_xy(env.free, p[..., 0], p[..., 1])
-    assert inside.all(), f"{(~inside).sum()} rollout points left the free space"
+    c = collisions(env.free, p)
+    assert not c, str(c)
+
+
+def assert_steps_to_goal(field, r, tol):
+    """`steps_to_goal` is the first saved index (save_every=1) within `tol` of the
+    goal: that state is within it, the one before is not."""
+    p = np.asarray(r.positions, np.float64)
+    stg = np.asarray(r.steps_to_goal)
+    dist = np.linalg.norm(p - np.asarray(field.goal, np.float64), axis=-1)
+    rows = np.arange(len(p))
+    assert np.all(stg >= 1), "a start counted as at the goal"  # the starts are sampled away
+    assert np.all(dist[rows, stg] <= tol * (1 + 1e-5))
+    assert np.all(dist[rows, stg - 1] > tol * (1 - 1e-5)), "steps_to_goal is late"
 
 
 @pytest.mark.parametrize("name", sorted(ALL_MAPS))
@@ -38,8 +52,7 @@ def test_500_starts_reach_goal_without_collision(name):
     final = np.asarray(r.positions)[:, -1]
     tol = 0.25 * float(field.geometry.goal_radius)
     assert np.all(np.linalg.norm(final - np.asarray(env.goal), axis=1) <= tol * (1 + 1e-5))
-    stg = np.asarray(r.steps_to_goal)
-    assert np.all(stg >= 0)
+    assert_steps_to_goal(field, r, tol)
 
 
 @pytest.mark.parametrize("method", ["triangles", "trapezoids"])
@@ -171,6 +184,8 @@ def test_inflated_robot_clears_obstacles(office):
     d = shapely.distance(env.free.boundary, shapely.points(p))
     assert np.all(shapely.contains_xy(env.free, p[:, 0], p[:, 1]))
     assert d.min() >= radius * (1 - 1e-6)
+    # and along the chords: each segment stays in the inflated free space
+    assert_no_collision(cspace, r)
 
 
 def test_save_load_round_trip(office, tmp_path):
