@@ -7,6 +7,7 @@ import pytest
 import shapely
 
 import jaxfield as jf
+from helpers import collisions
 from maps import ALL_MAPS, sample_free
 
 
@@ -46,7 +47,8 @@ def test_door_closing_and_opening(rooms):
         r = jf.rollout(f, starts, dt=0.02, steps=5000)
         p = np.asarray(r.positions)
         assert np.asarray(r.reached).all()
-        assert shapely.intersects_xy(env.free, p[..., 0], p[..., 1]).all()
+        c = collisions(env.free, p)
+        assert not c, str(c)
         crossed = shapely.intersects(shapely.linestrings(p), gap)
         if through:
             assert crossed.mean() > 0.5  # the open door is the usual route
@@ -84,13 +86,21 @@ def test_closing_every_door_of_the_goal_room_leaves_the_rest_unreachable():
     assert jf.certify(shut).ok  # the goal cell alone still carries its guarantee
 
 
+# which update each case takes, and why: a small box away from the goal touches
+# one cell, which is re-decomposed in place (both methods). Removing the table
+# frees a region that meets 11 convex cells, repaired in place; for trapezoids the
+# repaired region's vertical cuts end inside the neighbours' faces (a T-junction,
+# which a cell complex may not have), so the field is rebuilt
+UPDATES = {"convex": ("local", "local"), "trapezoids": ("local", "rebuild")}
+
+
 @pytest.mark.parametrize("method", ["convex", pytest.param("trapezoids", marks=pytest.mark.slow)])
 def test_add_and_remove_obstacle(method):
     env = ALL_MAPS["rooms"]()
     field = jf.build_field(env, method=method)
     ob = shapely.box(1.0, 1.0, 1.6, 1.5)
     new = jf.add_obstacle(field, ob)
-    assert new.info.options["update"] in ("local", "rebuild")
+    assert new.info.options["update"] == UPDATES[method][0], new.info.options.get("update_reason")
     assert jf.certify(new).ok
     free = new.info.environment.free
     assert not free.intersects(ob.buffer(-1e-9))
@@ -98,12 +108,31 @@ def test_add_and_remove_obstacle(method):
     r = jf.rollout(new, starts, dt=0.02, steps=5000)
     p = np.asarray(r.positions)
     assert np.asarray(r.reached).all()
-    assert shapely.intersects_xy(free, p[..., 0], p[..., 1]).all()
+    c = collisions(free, p)
+    assert not c, str(c)
     # removing a table frees its area
     table = shapely.Polygon(env.free.interiors[0])
     more = jf.remove_obstacle(field, table)
+    assert more.info.options["update"] == UPDATES[method][1], more.info.options.get("update_reason")
+    if UPDATES[method][1] == "rebuild":
+        assert "T-junction" in more.info.options["update_reason"]
     assert jf.certify(more).ok
-    assert more.info.environment.free.contains(table.representative_point())
+    freed = more.info.environment.free
+    assert freed.contains(table.representative_point())
+    # starts inside the removed obstacle (free now, not before) reach the goal
+    # through the freed area without collision
+    inside = table.difference(env.free).buffer(-0.02)
+    lo, hi = np.asarray(inside.bounds).reshape(2, 2)
+    q = lo + (hi - lo) * np.random.default_rng(3).random((4000, 2))
+    q = q[shapely.contains_xy(inside, q[:, 0], q[:, 1])][:12]
+    assert len(q) == 12 and not shapely.intersects_xy(env.free, q[:, 0], q[:, 1]).any()
+    r = jf.rollout(more, q, dt=0.02, steps=5000)
+    assert np.asarray(r.reached).all()
+    c = collisions(freed, r.positions)
+    assert not c, str(c)
+    assert (np.asarray(r.cells) >= 0).all()
+    # the old field has no vector there: those points were in the obstacle
+    assert np.isnan(np.asarray(jf.evaluate(field, q))).all()
 
 
 def test_local_repair_is_local_and_goal_change_rebuilds():

@@ -6,9 +6,9 @@ import itertools
 
 import numpy as np
 import pytest
-import shapely
 
 import jaxfield as jf
+from helpers import collisions
 from maps import ALL_MAPS, sample_free
 
 COMBOS = list(itertools.product(jf.FACE_FIELDS, jf.CELL_FIELDS))
@@ -26,8 +26,8 @@ def _run(env, field, starts, steps=4000):
     r = jf.rollout(field, starts, dt=0.02, steps=steps)
     p = np.asarray(r.positions)
     assert np.all(np.isfinite(p))
-    inside = shapely.intersects_xy(env.free, p[..., 0], p[..., 1])
-    assert inside.all(), f"{(~inside).sum()} points left the free space"
+    c = collisions(env.free, p)  # saved states and the chords between them
+    assert not c, str(c)
     assert np.asarray(r.reached).all(), f"{(~np.asarray(r.reached)).sum()} starts did not arrive"
     return p
 

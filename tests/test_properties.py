@@ -5,6 +5,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxfield as jf
+from helpers import collisions
 
 
 @st.composite
@@ -131,5 +132,5 @@ def test_random_maps_converge(case):
             starts.append(p)
     r = jf.rollout(field, np.array(starts), dt=0.02, steps=4000)
     assert np.asarray(r.reached).all()
-    p = np.asarray(r.positions)
-    assert shapely.intersects_xy(env.free, p[..., 0], p[..., 1]).all()
+    c = collisions(env.free, r.positions)  # saved states and the chords between them
+    assert not c, str(c)

@@ -9,6 +9,7 @@ import shapely
 import jax
 
 import jaxfield as jf
+from helpers import collisions
 from maps import maze, random_clutter, sample_free
 
 
@@ -103,10 +104,11 @@ def test_integrators_reach_the_goal_without_collision(integrator):
     env = maze(0)
     field = jf.build_field(env)
     starts = sample_free(env, 16, 2)
-    r = jf.rollout(field, starts, dt=0.02, steps=4000, save_every=20, integrator=integrator)
+    # every state saved: the chords between saved states are the integrator's steps
+    r = jf.rollout(field, starts, dt=0.02, steps=4000, integrator=integrator)
     assert np.asarray(r.reached).all()
-    p = np.asarray(r.positions)
-    assert shapely.intersects_xy(env.free, p[..., 0], p[..., 1]).all()
+    c = collisions(env.free, r.positions)
+    assert not c, str(c)
 
 
 def test_rollout_option_errors(clutter):
