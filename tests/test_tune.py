@@ -10,6 +10,7 @@ import pytest
 import jaxfield as jf
 from jaxfield import losses
 from jaxfield._rollout import Rollout
+from helpers import collisions
 from maps import spiral, u_trap, sample_free
 from conftest import assert_close
 
@@ -168,10 +169,17 @@ def test_tuning_run_certifies_every_iterate(tuned_run):
     assert hist.loss[hist.best_step] < hist.loss[0]  # tuning reduced the training loss
 
 
-def test_tuned_field_is_an_ordinary_field(tuned_run, tmp_path):
+def test_tuned_field_is_an_ordinary_field(trap, tuned_run, tmp_path):
+    env, _ = trap
     starts, tuned, _, _ = tuned_run
-    r = jf.rollout(tuned, starts, dt=0.05, steps=800)
-    assert bool(np.all(r.reached))
+    # the training starts and as many held-out ones (one compiled rollout): all
+    # arrive, and no saved state or chord between saved states leaves the free space
+    held_out = sample_free(env, len(starts), seed=11)
+    for s in (starts, held_out):
+        r = jf.rollout(tuned, s, dt=0.05, steps=800)
+        assert bool(np.all(r.reached))
+        c = collisions(env.free, r.positions)
+        assert not c, str(c)
     jf.save_field(tuned, tmp_path / "t.npz")
     back = jf.load_field(tmp_path / "t.npz")
     assert_close(jf.evaluate(back, starts), jf.evaluate(tuned, starts), scale=10)
