@@ -10,7 +10,7 @@ import jax.numpy as jnp
 
 import jaxfield as jf
 from jaxfield._checks.certify import region_vertices
-from maps import ALL_MAPS
+from maps import ALL_MAPS, sample_free
 
 
 @pytest.fixture(scope="module")
@@ -238,8 +238,132 @@ def test_check_field_samples(rooms):
     chk = jf.check_field(field, n=24, seed=1, steps=3000)
     assert chk.ok and chk.collisions == 0 and chk.success_rate == 1.0
     assert chk.min_clearance > 0 and chk.continuity_defect < 1e-5
-    # a field with an attractor moved beyond a side face: rollouts report it
+    # a field with every attractor moved far away: certify refuses it
     att = np.asarray(field.params.attractor).copy()
     bad = dataclasses.replace(field, params=dataclasses.replace(
         field.params, attractor=jnp.asarray(att + 50.0, field.dtype)))
     assert not jf.certify(bad).ok
+
+
+def _cell_with_boundary_side(field):
+    """The largest intermediate cell with a boundary face other than its exit
+    face, and that face (the longest such)."""
+    cx, plan = field.info.complex, field.info.plan
+    best = None
+    for c in np.flatnonzero(plan.exit_face >= 0):
+        e = int(plan.exit_face[c])
+        sides = [j for j in range(cx.face_counts[c]) if j != e and cx.neighbors[c][j] < 0]
+        if sides:
+            area = shapely.Polygon(cx.vertices[c]).area
+            if best is None or area > best[0]:
+                j = max(sides, key=lambda j: np.ptp(cx.face_vertices[c][j], axis=0).max())
+                best = (area, int(c), int(j))
+    return best[1], best[2]
+
+
+def test_check_field_rejects_an_attractor_behind_a_wall(rooms):
+    """One attractor moved outside Proposition 2's set, 3 beyond a boundary face
+    of its cell: the cell field pulls into the wall, the inward face field pushes
+    back, and trajectories started in that cell stall before the exit.
+    `check_field` reports exactly those starts as not reached (the same starts
+    reach the goal on the unbroken field)."""
+    env, field = rooms
+    cx = field.info.complex
+    c, j = _cell_with_boundary_side(field)
+    poly = shapely.Polygon(cx.vertices[c]).buffer(-0.05)
+    lo, hi = np.asarray(poly.bounds).reshape(2, 2)
+    q = lo + (hi - lo) * np.random.default_rng(0).random((2000, 2))
+    q = q[shapely.contains_xy(poly, q[:, 0], q[:, 1])][:6]
+    # 24 starts and 3000 steps, as in test_check_field_samples: one compiled rollout
+    others = sample_free(env, 60, seed=4)
+    others = others[np.asarray(jf.locate(field, others)) != c][:18]
+    starts = np.concatenate([q, others])
+    good = jf.check_field(field, starts=starts, steps=3000)
+    assert good.ok, str(good)
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = cx.face_centroid(c, j) + 3.0 * cx.normals[c][j]
+    bad = _with(field, attractor=att)
+    assert _found(jf.certify(bad), c, j, "prop2-side")
+    chk = jf.check_field(bad, starts=starts, steps=3000)
+    assert not chk.ok and chk.success_rate < 1, str(chk)
+    assert chk.not_reached == tuple(range(len(q))), str(chk)
+
+
+# ---- each goal-cell and Theorem 1 condition, broken alone ------------------------
+
+
+def test_goal_zero_is_reported(rooms):
+    """`goal_radius = 0`: the goal decay is 0 / 0 at the goal, so the field there is
+    NaN, not 0; only "goal-zero" fails (the radius check is a closed one)."""
+    _, field = rooms
+    g = field.info.plan.goal_cell
+    assert jf.certify(field).margins["goal-zero"] > 0
+    bad = _with(field, goal_radius=jnp.asarray(0.0, field.dtype))
+    v = np.asarray(jf.evaluate(bad, np.asarray(bad.goal)[None], cells=[g]))[0]
+    assert not np.all(v == 0)
+    cert = jf.certify(bad)
+    assert not cert.ok and _found(cert, g, -1, "goal-zero"), cert.summary()
+    assert {v.condition for v in cert.violations} == {"goal-zero"}
+
+
+@pytest.mark.parametrize("where", ["vertex", "other-cell"])
+def test_goal_inside_is_reported(rooms, where):
+    """The goal moved onto a vertex of the goal cell, or into another cell: the
+    goal cell no longer holds it strictly ("goal-inside")."""
+    _, field = rooms
+    cx, g = field.info.complex, field.info.plan.goal_cell
+    goal = cx.vertices[g][0] if where == "vertex" else cx.centroids[(g + 1) % cx.n_cells]
+    cert = jf.certify(_with(field, goal=np.asarray(goal)))
+    assert not cert.ok
+    assert any(v.cell == g and v.condition == "goal-inside" for v in cert.violations), cert.summary()
+    v = next(v for v in cert.violations if v.condition == "goal-inside")
+    assert v.margin <= 0 and "not strictly inside" in v.message
+
+
+def test_goal_regions_is_reported(rooms):
+    """Face weights of the goal cell set to 1 (the generalised Voronoi regions
+    instead of the cones from the goal): only "goal-regions" fails."""
+    _, field = rooms
+    g = field.info.plan.goal_cell
+    w = np.asarray(field.geometry.face_weight).copy()
+    assert not np.allclose(w[g][np.asarray(field.geometry.face_mask)[g]], 1.0)
+    w[g] = np.where(np.asarray(field.geometry.face_mask)[g], 1.0, 0.0)
+    cert = jf.certify(_with(field, face_weight=w))
+    assert not cert.ok and _found(cert, g, -1, "goal-regions"), cert.summary()
+    assert {v.condition for v in cert.violations} == {"goal-regions"}
+
+
+def test_thm1_exit_is_reported(rooms):
+    """An attractor at its cell's centroid: on the exit face's region of influence
+    the cell field points away from the exit face at the face's own vertices."""
+    _, field = rooms
+    c, e, _ = _intermediate_with_intermediate_successor(field)
+    assert jf.certify(field).margins["thm1-exit"] >= 0
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = field.info.complex.centroids[c]
+    cert = jf.certify(_with(field, attractor=att))
+    assert not cert.ok and _found(cert, c, e, "thm1-exit"), cert.summary()
+    v = next(v for v in cert.violations if v.condition == "thm1-exit")
+    assert v.margin < 0 and "points away from the exit face" in v.message
+
+
+def test_thm1_bisector_is_reported(rooms):
+    """An attractor on the exit face's line but beyond a side face j (past the
+    exit face's end at the vertex shared with j): the exit condition of Theorem 1
+    still holds (p is on the exit line), the bisector condition on j's region
+    fails, with Proposition 2's side condition for the same face."""
+    _, field = rooms
+    c, e, _ = _intermediate_with_intermediate_successor(field)
+    cx = field.info.complex
+    a, b = np.asarray(cx.face_vertices[c][e], np.float64)
+    # the side face through vertex b: the other face of c with b as an end
+    j = next(k for k in range(cx.face_counts[c]) if k != e and
+             np.min(np.linalg.norm(np.asarray(cx.face_vertices[c][k]) - b, axis=1)) < 1e-9)
+    att = np.asarray(field.params.attractor).copy()
+    att[c] = b + 0.5 * (b - a)
+    cert = jf.certify(_with(field, attractor=att))
+    assert not cert.ok
+    assert _found(cert, c, j, "thm1-bisector") and _found(cert, c, j, "prop2-side"), cert.summary()
+    assert not any(v.condition in ("thm1-exit", "prop2-exit") for v in cert.violations)
+    v = next(v for v in cert.violations if v.condition == "thm1-bisector")
+    assert v.margin < 0 and "back across the bisector" in v.message
