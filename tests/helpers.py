@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-__all__ = ["Collisions", "collisions", "collisions_sampled"]
+__all__ = ["Collisions", "chords_into_boxes", "collisions", "collisions_sampled"]
 
 
 @dataclass(frozen=True)
@@ -123,3 +123,24 @@ def collisions_sampled(is_free, positions, per_chord: int = 8) -> Collisions:
     bad = np.flatnonzero((bad_states > 0) | (per_traj > 0))
     return Collisions(int(bad_states.sum()), int(per_traj.sum()), tuple(int(i) for i in bad),
                       n * t, int(seg.sum()))
+
+
+def chords_into_boxes(positions, boxes) -> int:
+    """Chords between consecutive saved states that enter an open axis-aligned box
+    obstacle (exact, any d: the slab test). `boxes` is a list of `(d, 2)` arrays
+    `[lo, hi]` per axis; `positions` `(N, T, d)`. Returns the number of such chords
+    (a chord only touching a box's boundary does not enter it)."""
+    p = _as_positions(positions)
+    a, b = p[:, :-1].reshape(-1, p.shape[2]), p[:, 1:].reshape(-1, p.shape[2])
+    u = b - a
+    hit = np.zeros(len(a), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for box in boxes:
+            lo, hi = np.asarray(box, np.float64)[:, 0], np.asarray(box, np.float64)[:, 1]
+            t1, t2 = (lo - a) / u, (hi - a) / u
+            t_in = np.where(u != 0, np.minimum(t1, t2), np.where((a > lo) & (a < hi), -np.inf, np.inf))
+            t_out = np.where(u != 0, np.maximum(t1, t2), np.where((a > lo) & (a < hi), np.inf, -np.inf))
+            enter = np.maximum(t_in.max(axis=1), 0.0)
+            leave = np.minimum(t_out.min(axis=1), 1.0)
+            hit |= enter < leave
+    return int(hit.sum())

@@ -5,7 +5,7 @@ and it does not count a trajectory resting at the goal."""
 import numpy as np
 import shapely
 
-from helpers import collisions, collisions_sampled
+from helpers import chords_into_boxes, collisions, collisions_sampled
 
 # an L-shaped free space: the square [0, 2]^2 minus the corner square [1, 2]^2
 FREE = shapely.box(0, 0, 2, 2).difference(shapely.box(1, 1, 2, 2))
@@ -37,3 +37,15 @@ def test_states_nan_and_resting_trajectories():
     assert c.chords == 2  # both chords of trajectory 2 cross the obstacle
     assert c.n_chords == 2 + 2 + 2 + 0  # resting and NaN-adjacent chords are not chords
     assert not collisions(FREE, p[:2])
+
+
+def test_chords_into_boxes():
+    box = [np.array([[1.0, 2.0], [1.0, 2.0], [0.0, 1.0]])]
+    # clips the box's (x, y) corner at z = 0.5 with both ends and the midpoint outside
+    clip = [[0.9, 1.6, 0.5], [1.6, 0.9, 0.5]]
+    assert np.all(np.abs(np.mean(clip, axis=0) - [1.25, 1.25, 0.5]) < 1e-12)
+    along_face = [[0.5, 1.0, 0.5], [2.5, 1.0, 0.5]]  # on the face y = 1: not inside
+    miss = [[0.0, 0.0, 0.5], [0.5, 3.0, 0.5]]
+    p = np.array([clip, along_face, miss])
+    assert chords_into_boxes(p, box) == 1
+    assert chords_into_boxes(p[1:], box) == 0

@@ -12,6 +12,7 @@ import shapely
 import jax
 
 import jaxfield as jf
+from helpers import chords_into_boxes, collisions, collisions_sampled
 from jaxfield._errors import DecompositionError, EmptyFreeSpaceError
 
 
@@ -263,8 +264,8 @@ def test_field_converges_without_collision(world):
     assert np.asarray(r.reached).all(), f"{(~np.asarray(r.reached)).sum()} of 100 did not reach"
     assert np.all(np.isfinite(P))
     assert free(P.reshape(-1, d)).all()
-    # the segments between saved states stay free too (boxes: test midpoints)
-    assert free((0.5 * (P[:, 1:] + P[:, :-1])).reshape(-1, d)).all()
+    # the segments between saved states stay free too (exact slab test per box)
+    assert chords_into_boxes(P, boxes) == 0
 
 
 def test_check_field_nd(world):
@@ -445,7 +446,8 @@ def test_arrangement_2d_triangle_and_square():
     r = jf.rollout(field, q, dt=0.01, steps=1500)
     P = np.asarray(r.positions)
     assert np.asarray(r.reached).all()
-    assert shapely.intersects_xy(free_poly, P[..., 0], P[..., 1]).all()
+    c = collisions(free_poly, P)  # saved states and the chords between them
+    assert not c, str(c)
 
 
 @pytest.mark.slow
@@ -475,7 +477,8 @@ def test_arrangement_3d_tetrahedron():
     r = jf.rollout(field, starts, dt=0.01, steps=1500)
     P = np.asarray(r.positions)
     assert np.asarray(r.reached).all()
-    assert free(P.reshape(-1, 3)).all()
+    col = collisions_sampled(free, P, per_chord=4)  # states and 4 points of every chord
+    assert not col, str(col)
 
 
 # ------------------------------------------------------ sampled configuration spaces
@@ -499,16 +502,65 @@ def arm_checker(lengths, obstacles, margin=0.0):
     return is_free
 
 
-def test_sampled_2link_arm_rollouts_collision_free_exactly():
-    lengths = (1.0, 0.8)
-    obstacles = [shapely.box(1.1, -0.3, 1.5, 0.3), shapely.Point(-0.8, 1.0).buffer(0.3)]
-    exact = arm_checker(lengths, obstacles)
-    res = 0.1
+def dense_in_simplices(simplices, k, seed=0):
+    """`k` random points (uniform barycentric weights) in each simplex of
+    `simplices (S, d+1, d)`, plus every simplex's edge midpoints: `(S, k', d)`."""
+    rng = np.random.default_rng(seed)
+    S = np.asarray(simplices, np.float64)
+    w = rng.dirichlet(np.ones(S.shape[1]), size=(len(S), k))
+    inner = np.einsum("skv,svd->skd", w, S)
+    ii, jj = np.triu_indices(S.shape[1], 1)
+    mids = 0.5 * (S[:, ii] + S[:, jj])
+    return np.concatenate([inner, mids], axis=1)
+
+
+def simplices_of(cx):
+    return np.stack([np.asarray(v, np.float64) for v in cx.vertices])
+
+
+ARM = dict(lengths=(1.0, 0.8),
+           obstacles=[shapely.box(1.1, -0.3, 1.5, 0.3), shapely.Point(-0.8, 1.0).buffer(0.3)])
+ARM_RES = 0.1
+
+
+@pytest.fixture(scope="module")
+def arm():
+    exact = arm_checker(**ARM)
     # a margin that covers how far the arm moves between checked configurations:
     # |dp| <= (L1 + L2) |dq|_1 <= (L1 + L2) sqrt(2) res
-    safe = arm_checker(lengths, obstacles, margin=1.8 * np.sqrt(2) * res)
+    safe = arm_checker(**ARM, margin=1.8 * np.sqrt(2) * ARM_RES)
     bounds = np.array([[-np.pi, np.pi]] * 2)
-    cx, info = jf.decompose_sampled(safe, bounds, n_samples=600, resolution=res, key=0, return_info=True)
+    cx, info = jf.decompose_sampled(safe, bounds, n_samples=600, resolution=ARM_RES, key=0,
+                                    return_info=True)
+    return exact, safe, bounds, cx, info
+
+
+def test_sampled_kept_simplices_are_collision_free(arm):
+    """decompose_sampled's promise: every kept simplex is free. With the inflated
+    checker, 400 random points and the edge midpoints of every kept triangle are
+    free for the exact checker. The same sampling finds collisions in the
+    triangles a vertex-only check keeps (the Delaunay triangles of free samples),
+    so it would see a decomposition that skipped the lattice check."""
+    exact, safe, bounds, cx, info = arm
+    assert info["kept"] == cx.n_cells and info["kept"] < info["simplices"]
+    tri = simplices_of(cx)
+    pts = dense_in_simplices(tri, 400)
+    free = exact(pts.reshape(-1, 2)).reshape(pts.shape[:2])
+    assert free.all(), f"{(~free.any(axis=1)).sum()} kept simplices hold a colliding point"
+    # the naive decomposition: Delaunay of free samples, vertices checked only
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(0)
+    q = bounds[:, 0] + rng.random((600, 2)) * (bounds[:, 1] - bounds[:, 0])
+    q = q[safe(q)]
+    naive = q[Delaunay(q).simplices]
+    pts = dense_in_simplices(naive, 400)
+    bad = ~exact(pts.reshape(-1, 2)).reshape(pts.shape[:2]).all(axis=1)
+    assert bad.sum() >= 5, "the dense sampling would not see a vertex-only check"
+
+
+def test_sampled_2link_arm_rollouts_collision_free_exactly(arm):
+    exact, safe, bounds, cx, info = arm
     assert info["kept"] > 0
     goal_q = np.array([1.2, 0.3])
     assert safe(goal_q[None])[0]
@@ -525,9 +577,11 @@ def test_sampled_2link_arm_rollouts_collision_free_exactly():
     q = q[(c >= 0) & reach[np.maximum(c, 0)]][:100]
     assert len(q) == 100
     r = jf.rollout(field, q, dt=0.01, steps=2000)
-    P = np.asarray(r.positions).reshape(-1, 2)
     assert np.asarray(r.reached).all()
-    assert exact(P).all()
+    # every saved configuration and the midpoint of every chord between them
+    # (a step moves q by <= 0.01, far less than the checker's margin covers)
+    col = collisions_sampled(exact, r.positions, per_chord=1)
+    assert not col, str(col)
 
 
 def test_sampled_3d_ball_obstacle():
@@ -542,6 +596,14 @@ def test_sampled_3d_ball_obstacle():
     assert cx.dim == 3 and set(cx.face_counts.tolist()) == {4}
     # every kept simplex's vertices and centroid are free
     assert is_free(cx.vertex).all() and is_free(cx.centroids).all()
+    # and every point of it: 100 random points and the edge midpoints of each
+    # tetrahedron are free for the checker itself (resolution-complete: the ball's
+    # cap between two lattice points 0.05 apart could be 0.05^2 / (8 * 0.25) deep;
+    # with this seed none of the 1656 tetrahedra holds such a point)
+    tets = simplices_of(cx)
+    assert tets.shape[1:] == (4, 3)
+    pts = dense_in_simplices(tets, 100)
+    assert is_free(pts.reshape(-1, 3)).all()
     # adjacency symmetric
     k = cx.face_neighbor >= 0
     m, mj = cx.face_neighbor[k], cx.face_neighbor_face[k]
