@@ -10,7 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import sympy
+
+import exact_flag
 from jaxfield import nonholonomic as nh
+
+R = sympy.Rational
 
 PI2 = math.pi / 2
 
@@ -196,33 +201,65 @@ def test_polynomial_example_chain(n, d):
     assert r >= d ** (n - 1)
 
 
+def _planar_system(C):
+    """Two polynomial fields on R^2, `C[k, i, a, b]` the coefficient of x^a y^b in
+    component i of field k (JAX functions)."""
+    d = C.shape[2] - 1
+
+    def mk(Ci):
+        def V(q):
+            comps = []
+            for c in Ci:
+                acc = 0.0 * q[0]
+                for a in range(d + 1):
+                    for b in range(d + 1 - a):
+                        if c[a, b]:
+                            acc = acc + c[a, b] * q[0] ** a * q[1] ** b
+                comps.append(acc)
+            return jnp.stack(comps)
+        return V
+
+    return nh.ControlSystem([mk(C[0]), mk(C[1])], 2)
+
+
+def _degenerate_planar(rng, d):
+    """Random integer fields of degree d with V1(0) = (1, 0) and V2(0) parallel to
+    it, so that brackets are needed at 0 (the degree of nonholonomy is >= 2)."""
+    C = rng.integers(-2, 3, size=(2, 2, d + 1, d + 1))
+    C[:, :, np.add.outer(np.arange(d + 1), np.arange(d + 1)) > d] = 0  # degree <= d
+    C[0, :, 0, 0] = [1, 0]
+    C[1, :, 0, 0] = [rng.integers(-2, 3), 0]
+    return C
+
+
 def test_theorem_3_4_bound_on_random_planar_systems():
+    """Theorem 3.4 for d = 1: the degree of nonholonomy at 0 is <= 6 d^2 - 2 d + 2 = 6.
+    Brackets are computed to length 12, twice the bound, so a flag that found a
+    longer one would fail here; each growth vector equals the exact one (sympy,
+    rational arithmetic). (For d = 2 the bound is 22, beyond the 20,000 Hall
+    brackets the flag computes: see the next test.)"""
     rng = np.random.default_rng(5)
-    for d in (1, 2):
-        for _ in range(3):
-            C = rng.integers(-2, 3, size=(2, 2, d + 1, d + 1)).astype(float)
-            C[0, 0, 0, 0] = 1.0  # V1(0) != 0
+    bound = 6 * 1 - 2 + 2
+    seen = set()
+    for _ in range(6):
+        C = _degenerate_planar(rng, 1)
+        f = nh.flag(_planar_system(C.astype(float)), [0.0, 0.0], max_length=2 * bound)
+        assert f.full and len(f.growth) <= bound, f.describe()
+        assert f.growth == exact_flag.plane_system(C).growth([0, 0], max_length=2 * bound)
+        seen.add(len(f.growth))
+    assert max(seen) >= 3  # not only the trivial degrees
 
-            def mk(Ci):
-                def V(q):
-                    comps = []
-                    for c in Ci:
-                        acc = 0.0 * q[0]
-                        for a in range(d + 1):
-                            for b in range(d + 1 - a):
-                                if c[a, b]:
-                                    acc = acc + c[a, b] * q[0] ** a * q[1] ** b
-                        comps.append(acc)
-                    return jnp.stack(comps)
-                return V
 
-            s = nh.ControlSystem([mk(C[0]), mk(C[1])], 2)
-            # the bound itself for d = 1 (6); for d = 2 (bound 22) lengths <= 12 only
-            f = nh.flag(s, [0.0, 0.0], max_length=min(6 * d * d - 2 * d + 2, 12))
-            if d == 1:
-                assert f.full
-            if f.full:
-                assert len(f.growth) <= 6 * d * d - 2 * d + 2
+def test_flag_equals_exact_growth_on_random_planar_systems():
+    """The numeric flag against the exact one (sympy brackets, rational arithmetic)
+    for random degenerate polynomial fields of degree 2, brackets to length 12."""
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        C = _degenerate_planar(rng, 2)
+        exact = exact_flag.plane_system(C).growth([0, 0], max_length=12)
+        assert exact[0] == 1  # V1(0) = (1, 0), V2(0) parallel: one direction at length 1
+        f = nh.flag(_planar_system(C.astype(float)), [0.0, 0.0], max_length=12)
+        assert f.growth == exact, (C.tolist(), f.describe())
 
 
 # ------------------------------------------------------------------------------------
@@ -248,7 +285,7 @@ def test_trailers_regular_points(n):
         assert f.full  # Theorem 2.1
         assert len(f.growth) == n + 2  # Theorem 2.3
         assert f.growth == tuple(range(2, n + 4))
-        assert f.weights == nh.jean_beta(q)
+        assert f.weights == (1, 1) + tuple(range(2, n + 3))  # Theorem 2.3, (23)
         assert nh.is_regular(s, q)  # Theorem 2.2
 
 
@@ -282,23 +319,58 @@ def test_trailers_singular_locus():
         assert nh.is_regular(s, q) == (not singular)
 
 
+# exact (cos, sin) of relative angles: generic ones from Pythagorean triples, and
+# the special values of Theorem 2.5 (a_1 = pi/2, a_2 = pi/4)
+G1, G2 = (R(5, 13), R(12, 13)), (R(8, 17), R(15, 17))
+P2, M2 = (0, 1), (0, -1)
+S2 = sympy.sqrt(2) / 2
+P4, M4, P4_PI = (S2, S2), (S2, -S2), (-S2, -S2)  # pi/4, -pi/4, pi/4 - pi
+THETA0 = (R(3, 5), R(4, 5))
+K2 = sympy.QQ.algebraic_field(sympy.sqrt(2))
+
 STRATA_3 = [
-    (0.4, 0.7, PI2),  # rule 1
-    (0.4, PI2, 0.7),  # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
-    (0.4, PI2, math.pi / 4),  # rule 2, p = 1: (1, 2, 3, 4, 7)
-    (0.4, -PI2, -math.pi / 4),
-    (0.4, PI2, -math.pi / 4),  # wrong sign: rule 3
-    (0.4, PI2, math.pi / 4 - math.pi),  # d_n counts modulo pi
-    (0.4, PI2, -PI2),
-    (PI2, PI2, PI2),
+    (G1, G2, P2),  # rule 1
+    (G1, P2, G2),  # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
+    (G1, P2, P4),  # rule 2, p = 1: (1, 2, 3, 4, 7)
+    (G1, M2, M4),  # rule 2 with e = -1
+    (G1, P2, M4),  # wrong sign: rule 3
+    (G1, P2, P4_PI),  # d_n counts modulo pi
+    (G1, P2, M2),
+    (P2, P2, P2),
 ]
 
 
-@pytest.mark.parametrize("deltas", STRATA_3)
-def test_trailers_jean_recursion_on_strata(deltas):
-    q = _config(deltas)
-    beta = nh.beta_sequence(nh.car_with_trailers(3), q)
-    assert beta == nh.jean_beta(q)
+@pytest.mark.parametrize("rel", STRATA_3)
+def test_trailers_strata_against_exact_brackets(rel):
+    """On the strata where the garbled Theorem 2.5 had to be read, the numeric flag
+    and the reading (`jean_beta`) both equal the exact beta sequence: sympy brackets
+    of the car with 3 trailers in cos/sin generators, ranks over QQ(sqrt 2) at
+    points whose cosines and sines are exact."""
+    vals, q = exact_flag.trailer_point(THETA0, rel)
+    exact = exact_flag.weights_of(exact_flag.car_with_trailers(3).growth(vals, K2))
+    assert nh.beta_sequence(nh.car_with_trailers(3), q) == exact
+    assert nh.jean_beta(q) == exact
+
+
+def test_trailers_random_strata_against_exact_brackets():
+    """Random exact points of the car with 2 and 3 trailers, relative angles from
+    Pythagorean triples with random signs, about half of them forced to +-pi/2: the
+    numeric flag equals the exact beta sequence."""
+    rng = np.random.default_rng(7)
+    triples = [(3, 4, 5), (5, 12, 13), (8, 15, 17), (7, 24, 25), (20, 21, 29)]
+    for n in (2, 3):
+        for _ in range(3):
+            rel = []
+            for _k in range(n):
+                if rng.random() < 0.5:
+                    rel.append((0, int(rng.choice([1, -1]))))
+                else:
+                    a, b, c = triples[rng.integers(len(triples))]
+                    sa, sb = rng.choice([1, -1], size=2)
+                    rel.append((R(int(sa) * a, c), R(int(sb) * b, c)))
+            vals, q = exact_flag.trailer_point(THETA0, rel)
+            exact = exact_flag.weights_of(exact_flag.car_with_trailers(n).growth(vals))
+            assert nh.beta_sequence(nh.car_with_trailers(n), q) == exact, rel
 
 
 def test_trailers_stratum_sequences_of_section_2_7():
@@ -311,19 +383,6 @@ def test_trailers_stratum_sequences_of_section_2_7():
     s2 = nh.car_with_trailers(2)
     assert nh.beta_sequence(s2, _config((0.4, PI2)))[1:] == (1, 2, 3, 5)
     assert nh.beta_sequence(s2, _config((0.4, 0.3)))[1:] == (1, 2, 3, 4)
-
-
-def test_trailers_jean_recursion_random():
-    rng = np.random.default_rng(7)
-    for n in (2, 3):
-        s = nh.car_with_trailers(n)
-        for _ in range(3):
-            d = rng.uniform(-math.pi, math.pi, size=n)
-            # force some relative angles onto the singular values
-            mask = rng.random(n) < 0.5
-            d[mask] = rng.choice([PI2, -PI2], size=mask.sum())
-            q = _config(d, theta0=rng.uniform(-3, 3))
-            assert nh.beta_sequence(s, q) == nh.jean_beta(q)
 
 
 def test_well_controllable_basis():
