@@ -104,6 +104,8 @@ def main():
     t0 = time.perf_counter()
     cad = jc.decompose(obstacles(), BOX)
     out["decompose_s"] = round(time.perf_counter() - t0, 3)
+    # the target (was a wall-clock assertion in tests/test_cad3.py)
+    out["decompose_below_10s"] = out["decompose_s"] < 10
     t0 = time.perf_counter()
     field = jc.build_field(cad, GOAL)
     out["build_field_s"] = round(time.perf_counter() - t0, 3)

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxfield as jf
+from helpers import collisions_sampled
 from jaxfield import cad as jc
 
 x, y = sympy.symbols("x y")
@@ -50,7 +51,7 @@ def crossing_rollout(crossing, crossing_field):
     rng = np.random.default_rng(0)
     p = rng.uniform(-2.98, 2.98, (2000, 2))
     starts = p[crossing.is_free(p)][:200]
-    r = jf.rollout(crossing_field, starts, dt=0.02, steps=2400, save_every=2)
+    r = jf.rollout(crossing_field, starts, dt=0.02, steps=2400)  # every state saved
     return starts, r
 
 
@@ -286,7 +287,10 @@ def test_convergence_no_collision(crossing, crossing_field, crossing_rollout):
     assert bool(np.all(r.reached))
     pos = np.asarray(r.positions, float)
     assert np.isfinite(pos).all()
-    assert crossing.is_free(pos.reshape(-1, 2)).all()  # polynomial signs, not locate
+    # every saved state and 4 points of every chord between consecutive ones, by
+    # the polynomial signs (not by locate)
+    c = collisions_sampled(crossing.is_free, pos, per_chord=4)
+    assert not c, str(c)
     assert (np.asarray(r.cells) >= 0).all()
 
 

@@ -16,6 +16,7 @@ import pytest
 import sympy
 
 import jaxfield as jf
+from helpers import collisions_sampled
 from jaxfield import cad as jc
 from jaxfield.cad._algebra import X as XR
 from jaxfield.cad._algebra import Y as YR
@@ -129,8 +130,9 @@ def test_cylinders_hand_derived(obstacle, crit, free, faces):
 
 
 def test_mixed_map_decomposes(mixed):
+    # (its decomposition time is reported by experiments/cad3_example.py)
     assert mixed.counts["free_3"] == 55 and mixed.counts["faces"] == 104
-    assert mixed.seconds < 10
+    assert mixed.counts["cells_3"] == 73 and mixed.counts["critical_values"] == 8
     # every free 3-cell is reachable through faces (the free space is connected)
     seen, todo = {0}, [0]
     while todo:
@@ -266,7 +268,10 @@ def test_faces_push_away_from_obstacles(mixed, mixed_field):
     qs = np.array(qs)
     v = np.asarray(jf.evaluate(f, qs), float)
     ok = np.isfinite(v).all(axis=1)
-    assert ok.mean() > 0.95 and len(qs) > 100
+    # every such point is free and gets a vector (129 points for this seed): a NaN
+    # 1e-3 from a surface would be a located point outside its cell
+    assert len(qs) > 100
+    assert ok.all(), f"{(~ok).sum()} of {len(qs)} points 1e-3 inside a cell got NaN: {qs[~ok][:5]}"
     grads = []
     for q, i in zip(qs, ps):
         p = mixed.polys[i].as_expr()
@@ -290,9 +295,10 @@ def test_convergence_no_collision(one_sphere, sphere_rollout):
     assert bool(np.all(r.reached))
     pos = np.asarray(r.positions, float)
     assert np.isfinite(pos).all()
-    assert one_sphere.is_free(pos.reshape(-1, 3)).all()  # polynomial signs
-    mids = 0.5 * (pos[:, 1:] + pos[:, :-1])
-    assert one_sphere.is_free(mids.reshape(-1, 3)).all()  # chord midpoints
+    # every saved state (save_every = 1) and 4 points of every chord between
+    # them, by the polynomial signs
+    c = collisions_sampled(one_sphere.is_free, pos, per_chord=4)
+    assert not c, str(c)
 
 
 def test_crossing_spheres_convergence_no_collision():
@@ -306,11 +312,10 @@ def test_crossing_spheres_convergence_no_collision():
     rng = np.random.default_rng(0)
     p = rng.uniform(-2, 2, (3000, 3))
     starts = p[cad.is_free(p)][:40]
-    r = jf.rollout(f, starts, dt=0.02, steps=3000, save_every=2)
+    r = jf.rollout(f, starts, dt=0.02, steps=3000)  # every state saved
     assert bool(np.all(r.reached))
-    pos = np.asarray(r.positions, float)
-    assert cad.is_free(pos.reshape(-1, 3)).all()
-    assert cad.is_free((0.5 * (pos[:, 1:] + pos[:, :-1])).reshape(-1, 3)).all()
+    c = collisions_sampled(cad.is_free, r.positions, per_chord=4)
+    assert not c, str(c)
 
 
 def test_plot_refuses_3d(one_sphere):
@@ -395,8 +400,10 @@ def test_transitions_follow_plan_windows_and_continuity(one_sphere, sphere_field
         in_a = cm == ca
         p0 = np.where(in_a[:, None], m, p0)
         p1 = np.where(in_a[:, None], p1, m)
+    # every crossing bisects cleanly: the chord passes from cell a straight into
+    # cell b (48 crossings for these starts, none through a third cell)
     ok = (np.asarray(jf.locate(f, p0)) == ca) & (np.asarray(jf.locate(f, p1)) == cb)
-    assert ok.mean() > 0.9
+    assert ok.all(), f"{(~ok).sum()} of {len(ok)} crossings did not bisect to a face of a and b"
     va = np.asarray(jf.evaluate(f, p0[ok], cells=ca[ok]))
     vb = np.asarray(jf.evaluate(f, p1[ok], cells=cb[ok]))
     np.testing.assert_allclose(va, vb, atol=1e-3)
