@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import shapely
 
 import jaxfield as jf
 from jaxfield.cli import _collisions, main
+from helpers import collisions
 
 COMMANDS = ("demo", "build", "eval", "rollout", "plot")
 OFFICE = str(Path(jf.__file__).parent / "data" / "office.geojson")
@@ -143,9 +143,8 @@ def test_office_round_trip(office_field, tmp_path, capsys):
         assert z["positions"].shape == (8, 2501, 2)
         assert z["reached"].all()
         assert (z["steps_to_goal"] > 0).all()
-        free = env.free
-        p = z["positions"].reshape(-1, 2)
-        assert shapely.contains_xy(free, p[:, 0], p[:, 1]).all()
+        c = collisions(env.free, z["positions"])  # saved states and chords
+        assert not c, str(c)
 
     fig = tmp_path / "fig.png"
     assert main(["plot", str(office_field), "--out", str(fig), "--rollout-file", str(traj)]) == 0
