@@ -328,15 +328,19 @@ P4, M4, P4_PI = (S2, S2), (S2, -S2), (-S2, -S2)  # pi/4, -pi/4, pi/4 - pi
 THETA0 = (R(3, 5), R(4, 5))
 K2 = sympy.QQ.algebraic_field(sympy.sqrt(2))
 
+# the default suite runs one point per reading the text needed (rule 1's second
+# term, rule 2 with both signs, d_n modulo pi); the others are slow (and ci_slow)
+SLOW = [pytest.mark.slow, pytest.mark.ci_slow]
 STRATA_3 = [
-    (G1, G2, P2),  # rule 1
-    (G1, P2, G2),  # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
-    (G1, P2, P4),  # rule 2, p = 1: (1, 2, 3, 4, 7)
-    (G1, M2, M4),  # rule 2 with e = -1
-    (G1, P2, M4),  # wrong sign: rule 3
-    (G1, P2, P4_PI),  # d_n counts modulo pi
-    (G1, P2, M2),
-    (P2, P2, P2),
+    pytest.param((G1, G2, P2), id="rule1"),
+    # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
+    pytest.param((G1, P2, G2), id="generic-on-pi/2", marks=SLOW),
+    pytest.param((G1, P2, P4), id="rule2"),  # p = 1: (1, 2, 3, 4, 7)
+    pytest.param((G1, M2, M4), id="rule2-minus"),  # e = -1
+    pytest.param((G1, P2, M4), id="wrong-sign-rule3", marks=SLOW),
+    pytest.param((G1, P2, P4_PI), id="d_n-modulo-pi"),
+    pytest.param((G1, P2, M2), id="pi/2,-pi/2", marks=SLOW),
+    pytest.param((P2, P2, P2), id="all-perpendicular", marks=SLOW),  # F_6 = 8 (Theorem 2.4)
 ]
 
 
