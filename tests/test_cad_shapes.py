@@ -4,8 +4,8 @@ Each shape is decomposed in the default suite (fast: ~0.2 s each): the exact
 locator agrees with the polynomial signs and the free cells are connected
 through their faces. The field of each shape (decompose, build, roll out 16
 random free starts, `locate` against the exact locator, `check_field`) costs
-~10-40 s of compilation per shape, so those tests are marked slow (and ci_slow:
-the subset CI runs).
+~10-40 s of compilation per shape, so those tests are marked slow (a few are
+in the CI subset, `CI_SLOW` in conftest.py).
 
 The shapes are this file's own choice of what the docs name (an ellipsoid, a
 tilted ellipsoid, a cylinder with a horizontal tilted axis, a paraboloid, tangent
@@ -55,7 +55,7 @@ SHAPES = {
                              (1.5, 1.5, 1.5), 44),
 }
 
-SLOW = [pytest.mark.slow, pytest.mark.ci_slow]
+SLOW = pytest.mark.slow
 
 
 def random_points(n, seed=0):

@@ -82,8 +82,17 @@ def test_margin_option_and_bad_names():
 @pytest.mark.parametrize("method", ["convex", "triangles", "trapezoids"])
 @pytest.mark.parametrize("name", sorted(ALL_MAPS))
 def test_every_combination_500_starts(name, method):
+    """Every face x cell family with strict=True (certified at build time), 500
+    starts: all arrive, no saved state and no chord leaves the free space. Every
+    combination is rolled out before the assertion, so a failure lists them all."""
     env = ALL_MAPS[name]()
     starts = sample_free(env, 500, seed=11)
+    bad = []
     for ff, cf in COMBOS:
         field = jf.build_field(env, method=method, face_field=ff, cell_field=cf, strict=True)
-        _run(env, field, starts, steps=6000)
+        r = jf.rollout(field, starts, dt=0.02, steps=6000)
+        c = collisions(env.free, r.positions)
+        missed = int((~np.asarray(r.reached)).sum())
+        if c or missed or not np.isfinite(np.asarray(r.positions)).all():
+            bad.append(f"{ff} x {cf}: {missed} not reached, {c}")
+    assert not bad, "\n".join(bad)

@@ -329,17 +329,18 @@ THETA0 = (R(3, 5), R(4, 5))
 K2 = sympy.QQ.algebraic_field(sympy.sqrt(2))
 
 # the default suite runs one point per reading the text needed (rule 1's second
-# term, rule 2 with both signs, d_n modulo pi); the others are slow (and ci_slow)
-SLOW = [pytest.mark.slow, pytest.mark.ci_slow]
+# term, rule 2 with both signs, d_n modulo pi); the others are slow (in the CI
+# subset, CI_SLOW in conftest.py)
+SLOW = pytest.mark.slow
 STRATA_3 = [
     pytest.param((G1, G2, P2), id="rule1"),
     # generic on theta_2 - theta_1 = pi/2: (1, 2, 3, 4, 6)
-    pytest.param((G1, P2, G2), id="generic-on-pi/2", marks=SLOW),
+    pytest.param((G1, P2, G2), id="generic-on-pi_2", marks=SLOW),
     pytest.param((G1, P2, P4), id="rule2"),  # p = 1: (1, 2, 3, 4, 7)
     pytest.param((G1, M2, M4), id="rule2-minus"),  # e = -1
     pytest.param((G1, P2, M4), id="wrong-sign-rule3", marks=SLOW),
     pytest.param((G1, P2, P4_PI), id="d_n-modulo-pi"),
-    pytest.param((G1, P2, M2), id="pi/2,-pi/2", marks=SLOW),
+    pytest.param((G1, P2, M2), id="pi_2,-pi_2", marks=SLOW),
     pytest.param((P2, P2, P2), id="all-perpendicular", marks=SLOW),  # F_6 = 8 (Theorem 2.4)
 ]
 
