@@ -6,9 +6,9 @@ import itertools
 
 import numpy as np
 import pytest
-import shapely
 
 import jaxfield as jf
+from helpers import collisions
 from maps import ALL_MAPS, sample_free
 
 COMBOS = list(itertools.product(jf.FACE_FIELDS, jf.CELL_FIELDS))
@@ -26,8 +26,8 @@ def _run(env, field, starts, steps=4000):
     r = jf.rollout(field, starts, dt=0.02, steps=steps)
     p = np.asarray(r.positions)
     assert np.all(np.isfinite(p))
-    inside = shapely.intersects_xy(env.free, p[..., 0], p[..., 1])
-    assert inside.all(), f"{(~inside).sum()} points left the free space"
+    c = collisions(env.free, p)  # saved states and the chords between them
+    assert not c, str(c)
     assert np.asarray(r.reached).all(), f"{(~np.asarray(r.reached)).sum()} starts did not arrive"
     return p
 
@@ -82,8 +82,17 @@ def test_margin_option_and_bad_names():
 @pytest.mark.parametrize("method", ["convex", "triangles", "trapezoids"])
 @pytest.mark.parametrize("name", sorted(ALL_MAPS))
 def test_every_combination_500_starts(name, method):
+    """Every face x cell family with strict=True (certified at build time), 500
+    starts: all arrive, no saved state and no chord leaves the free space. Every
+    combination is rolled out before the assertion, so a failure lists them all."""
     env = ALL_MAPS[name]()
     starts = sample_free(env, 500, seed=11)
+    bad = []
     for ff, cf in COMBOS:
         field = jf.build_field(env, method=method, face_field=ff, cell_field=cf, strict=True)
-        _run(env, field, starts, steps=6000)
+        r = jf.rollout(field, starts, dt=0.02, steps=6000)
+        c = collisions(env.free, r.positions)
+        missed = int((~np.asarray(r.reached)).sum())
+        if c or missed or not np.isfinite(np.asarray(r.positions)).all():
+            bad.append(f"{ff} x {cf}: {missed} not reached, {c}")
+    assert not bad, "\n".join(bad)
