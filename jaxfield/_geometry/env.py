@@ -13,6 +13,7 @@ map ships with the package ([`example_environment`][jaxfield.example_environment
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.resources
 import json
 import math
@@ -59,6 +60,8 @@ def _fmt(xy: Sequence[float]) -> str:
 
 def _check_finite(geom: Any, where: str) -> None:
     """Raise `NonFiniteCoordinateError` naming the first NaN/inf coordinate of `geom`."""
+    if np.isfinite(shapely.get_coordinates(geom)).all():  # one vectorised pass; loop only to name it
+        return
     parts = list(getattr(geom, "geoms", [geom]))
     for k, poly in enumerate(parts):
         if not isinstance(poly, Polygon):
@@ -85,7 +88,10 @@ def _check_polygon(poly: Polygon, where: str) -> None:
     """
     if poly.is_empty:
         raise InvalidGeometryError(f"{where}: the polygon is empty")
-    rings = [poly.exterior, *poly.interiors]
+    if _rings_ok(poly):  # all rings pass the per-ring tests below (vectorised)
+        rings = []
+    else:
+        rings = [poly.exterior, *poly.interiors]
     for i, ring in enumerate(rings):
         kind = "exterior ring" if i == 0 else f"hole {i - 1}"
         xy = np.asarray(ring.coords, dtype=np.float64)
@@ -107,6 +113,32 @@ def _check_polygon(poly: Polygon, where: str) -> None:
     if "Self-intersection" in reason:
         raise SelfIntersectionError(f"{where}: rings cross or touch each other: {reason}")
     raise InvalidGeometryError(f"{where}: invalid polygon: {reason}")
+
+
+def _rings_ok(poly: Polygon) -> bool:
+    """Whether every ring of `poly` has >= 3 distinct points, is simple and has
+    non-zero area: the per-ring tests of `_check_polygon`, vectorised over the
+    rings (maps from occupancy grids have thousands of holes). When it says no,
+    `_check_polygon` runs the ring-by-ring loop to name the first bad ring."""
+    rings = shapely.get_rings(poly)
+    xy, rid = shapely.get_coordinates(rings, return_index=True)
+    n = np.bincount(rid, minlength=len(rings))
+    if np.any(n < 4):  # a ring of fewer than 4 positions: let the loop describe it
+        return False
+    last = np.cumsum(n) - 1
+    keep = np.ones(len(xy), dtype=bool)
+    keep[last] = False  # the closing repeat
+    xy, rid = xy[keep], rid[keep]
+    order = np.lexsort((xy[:, 1], xy[:, 0], rid))
+    a, r = xy[order], rid[order]
+    new = np.ones(len(a), dtype=bool)
+    new[1:] = (r[1:] != r[:-1]) | np.any(a[1:] != a[:-1], axis=1)
+    distinct = np.bincount(r[new], minlength=len(rings))
+    if np.any(distinct < 3):
+        return False
+    if not np.all(shapely.is_simple(rings)):
+        return False
+    return bool(np.all(np.abs(shapely.area(shapely.polygons(rings))) != 0.0))
 
 
 def _check_areal(geom: Any, where: str) -> None:
@@ -176,17 +208,115 @@ def _clean_ring(xy: np.ndarray, tol: float) -> np.ndarray:
     return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
 
 
-def _clean_polygon(poly: Polygon, tol: float, min_area: float) -> Polygon | None:
-    ext = _clean_ring(np.asarray(poly.exterior.coords), tol)
-    if len(ext) < 3 or Polygon(ext).area < min_area:
-        return None
-    holes = []
-    for ring in poly.interiors:
-        h = _clean_ring(np.asarray(ring.coords), tol)
+def _clean_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
+    """`_clean_ring` of many rings at once (the same result, ring by ring).
+
+    Every pass of `_clean_ring`'s loop is one vectorised pass over all rings that
+    still have >= 3 vertices: the same per-vertex distances, and the same choice of
+    which flagged vertices to drop (in each run of consecutive flagged vertices,
+    the 1st, 3rd, 5th, ...; the last vertex of a ring is kept when its first one
+    is dropped). Rings that do not change in a pass are stable and stay so.
+    """
+    R = len(rings)
+    if R == 0:
+        return []
+    counts = np.array([len(r) - 1 for r in rings], dtype=np.int64)
+    xy = np.concatenate([np.asarray(r, dtype=np.float64)[:-1] for r in rings]).reshape(-1, 2)
+    rid = np.repeat(np.arange(R), counts)
+    live = np.ones(R, dtype=bool)  # still changing
+    while True:
+        n = np.bincount(rid, minlength=R)
+        live &= n >= 3
+        if not live.any():
+            break
+        start = np.concatenate([[0], np.cumsum(n)[:-1]])
+        act = np.flatnonzero(live[rid])  # rows of the rings still changing
+        r = rid[act]
+        local = act - start[r]
+        k = n[r]
+        prv = start[r] + (local - 1) % k
+        nxt = start[r] + (local + 1) % k
+        arr = xy[act]
+        a = xy[prv]
+        c = xy[nxt]
+        ac = c - a
+        ab = arr - a
+        lac = np.hypot(ac[:, 0], ac[:, 1])
+        cross = np.abs(ac[:, 0] * ab[:, 1] - ac[:, 1] * ab[:, 0])
+        t = np.where(lac > 0, (ab * ac).sum(axis=1) / np.where(lac > 0, lac**2, 1.0), 0.0)
+        t = np.clip(t, 0.0, 1.0)
+        d = np.hypot(*(arr - (a + t[:, None] * ac)).T)
+        d = np.where((t > 0) & (t < 1), cross / np.where(lac > 0, lac, 1.0), d)
+        dup = np.hypot(ab[:, 0], ab[:, 1]) <= tol
+        flag = (d <= tol) | dup
+        changed = np.zeros(R, dtype=bool)
+        changed[r[flag]] = True
+        live &= changed
+        if not flag.any():
+            break
+        # runs of consecutive flagged vertices (not wrapping around the ring's start)
+        pos = np.arange(len(act))
+        cont = np.zeros(len(act), dtype=bool)
+        cont[1:] = flag[1:] & flag[:-1] & (local[1:] > 0)
+        run_start = np.maximum.accumulate(np.where(flag & ~cont, pos, -1))
+        drop = flag & ((pos - run_start) % 2 == 0)
+        first = pos - local  # row (in act) of each ring's vertex 0
+        drop &= ~((local == k - 1) & drop[first])
+        keep = np.ones(len(xy), dtype=bool)
+        keep[act[drop]] = False
+        xy, rid = xy[keep], rid[keep]
+    n = np.bincount(rid, minlength=R)
+    return np.split(xy, np.cumsum(n)[:-1])
+
+
+def _ring_areas(rings: list[np.ndarray]) -> np.ndarray:
+    """Area of the polygon of each open ring with >= 3 points (NaN for shorter ones),
+    as `Polygon(ring).area` computes it."""
+    out = np.full(len(rings), np.nan)
+    ok = [i for i, h in enumerate(rings) if len(h) >= 3]
+    if ok:
+        xy = np.concatenate([rings[i] for i in ok])
+        idx = np.repeat(np.arange(len(ok)), [len(rings[i]) for i in ok])
+        out[ok] = shapely.area(shapely.polygons(shapely.linearrings(xy, indices=idx)))
+    return out
+
+
+def _clean_polygons(polys: list[Polygon], tol: float, min_area: float) -> list[Polygon]:
+    """`_clean_ring` on every ring of `polys` (in one vectorised call), dropping
+    exteriors and holes that collapse below `min_area`; returns the kept polygons."""
+    rings, owner = [], []
+    for k, poly in enumerate(polys):
+        rs = shapely.get_rings(poly)
+        rings.extend(shapely.get_coordinates(r) for r in rs)
+        owner.extend([k] * len(rs))
+    cleaned = _clean_rings(rings, tol)
+    areas = _ring_areas(cleaned)
+    out = []
+    i = 0
+    for k, poly in enumerate(polys):
+        m = 1 + len(poly.interiors)
+        ext, holes = cleaned[i], cleaned[i + 1 : i + m]
+        ok_ext = len(ext) >= 3 and not areas[i] < min_area
         # a hole that collapses below the resolution is no obstacle at this tolerance
-        if len(h) >= 3 and Polygon(h).area >= min_area:
-            holes.append(h)
-    return Polygon(ext, holes)
+        kept = [h for h, a in zip(holes, areas[i + 1 : i + m]) if len(h) >= 3 and a >= min_area]
+        i += m
+        if ok_ext:
+            out.append(_polygon(ext, kept))
+    return out
+
+
+def _polygon(ext: np.ndarray, holes: list[np.ndarray]) -> Polygon:
+    """`Polygon(ext, holes)` with the hole rings made in one vectorised call."""
+    if not holes:
+        return Polygon(ext)
+    xy = np.concatenate(holes)
+    idx = np.repeat(np.arange(len(holes)), [len(h) for h in holes])
+    return shapely.polygons(shapely.linearrings(ext), holes=shapely.linearrings(xy, indices=idx))
+
+
+def _clean_polygon(poly: Polygon, tol: float, min_area: float) -> Polygon | None:
+    out = _clean_polygons([poly], tol, min_area)
+    return out[0] if out else None
 
 
 def _polygons(geom: Any) -> list[Polygon]:
@@ -229,7 +359,7 @@ def _clean(geom: Any, diameter: float) -> Polygon | MultiPolygon:
     geom = shapely.remove_repeated_points(geom, tol)
     if not geom.is_valid:
         geom = shapely.make_valid(geom)
-    polys = [p for p in (_clean_polygon(p, tol, min_area) for p in _polygons(geom)) if p]
+    polys = _clean_polygons(_polygons(geom), tol, min_area)
     out: Any = MultiPolygon(polys) if len(polys) != 1 else polys[0]
     if not out.is_valid:
         # removing a vertex within `tol` made two rings cross: let GEOS repair it
@@ -248,7 +378,7 @@ def _clean(geom: Any, diameter: float) -> Polygon | MultiPolygon:
         out = out.difference(cuts)
         out = shapely.remove_repeated_points(out, tol)
     polys = [p for p in _polygons(out) if p.area >= min_area]
-    polys = [p for p in (_clean_polygon(p, tol, min_area) for p in polys) if p]
+    polys = _clean_polygons(polys, tol, min_area)
     if not polys:
         return Polygon()
     out = MultiPolygon(polys) if len(polys) > 1 else polys[0]
@@ -358,24 +488,37 @@ class Environment:
         set_(self, "components", comps)
         set_(self, "dim", 2)
 
-        goal = self.goal
-        goal_comp = None
-        if goal is not None:
-            goal = _as_point(goal, "goal", GoalError)
-            d = float(shapely.distance(free.boundary, Point(goal)))
-            if not shapely.contains_xy(free, goal[0], goal[1]) and d >= self.tol:
-                raise GoalError(f"goal {_fmt(goal)} is outside the free space")
-            if d < self.tol:
-                raise GoalError(
-                    f"goal {_fmt(goal)} is on the free-space boundary (distance {d:.3g} "
-                    f"< tol {self.tol:.3g})"
-                )
-            goal_comp = int(self.component_index(goal[None])[0])
-            goal.setflags(write=False)
+        goal, goal_comp = self._check_goal(self.goal)
         set_(self, "goal", goal)
 
-        starts = self.starts
-        if starts is not None:
+        starts, comp = self._check_starts(self.starts, goal_comp)
+        set_(self, "starts", starts)
+        set_(self, "_start_components", comp)
+
+    def _check_goal(self, goal: Any) -> tuple[np.ndarray | None, int | None]:
+        """The validated goal (read-only float64 `(2,)`) and its component (host side)."""
+        if goal is None:
+            return None, None
+        free = self.free
+        goal = _as_point(goal, "goal", GoalError)
+        d = float(shapely.distance(self._boundary, Point(goal)))
+        if not shapely.contains_xy(free, goal[0], goal[1]) and d >= self.tol:
+            raise GoalError(f"goal {_fmt(goal)} is outside the free space")
+        if d < self.tol:
+            raise GoalError(
+                f"goal {_fmt(goal)} is on the free-space boundary (distance {d:.3g} "
+                f"< tol {self.tol:.3g})"
+            )
+        goal_comp = int(self.component_index(goal[None])[0])
+        goal.setflags(write=False)
+        return goal, goal_comp
+
+    def _check_starts(self, starts: Any, goal_comp: int | None, comp: np.ndarray | None = None):
+        """The validated starts (read-only `(N, 2)`) and their components (host side).
+        `comp`: the components, when already known (a re-goaled environment)."""
+        if starts is None:
+            return None, None
+        if comp is None:
             starts = np.array(starts, dtype=np.float64)
             if starts.ndim == 1 and starts.shape == (2,):
                 starts = starts[None]
@@ -391,14 +534,22 @@ class Environment:
             if (comp < 0).any():
                 i = int(np.argmax(comp < 0))
                 raise StartError(f"start {i} {_fmt(starts[i])} is outside the free space")
-            if goal_comp is not None and (comp != goal_comp).any():
-                i = int(np.argmax(comp != goal_comp))
-                raise StartError(
-                    f"start {i} {_fmt(starts[i])} is in free-space component {comp[i]}, "
-                    f"but the goal is in component {goal_comp}: no path joins them"
-                )
-            starts.setflags(write=False)
-        set_(self, "starts", starts)
+        if goal_comp is not None and (comp != goal_comp).any():
+            i = int(np.argmax(comp != goal_comp))
+            raise StartError(
+                f"start {i} {_fmt(starts[i])} is in free-space component {comp[i]}, "
+                f"but the goal is in component {goal_comp}: no path joins them"
+            )
+        starts.setflags(write=False)
+        comp.setflags(write=False)
+        return starts, comp
+
+    @functools.cached_property
+    def _boundary(self):
+        """The boundary of the free space, made once (goal checks measure distances to it)."""
+        b = self.free.boundary
+        shapely.prepare(b)
+        return b
 
     # dataclass fields set in __post_init__ (declared for type checkers and docs)
     bounds: np.ndarray = dataclasses.field(init=False, repr=False)
@@ -460,8 +611,28 @@ class Environment:
     # ----------------------------------------------------------------------------------
 
     def with_goal(self, goal: Any) -> Environment:
-        """A new environment with this free space and `goal` (validated again)."""
-        return Environment(self.free, goal, self.starts, self.grid)
+        """A new environment with this free space and starts and `goal`.
+
+        Only the goal is validated (inside the free space, not on its boundary, in
+        the starts' component): the free space was validated and cleaned when this
+        environment was made, so re-goaling costs microseconds, not the seconds a
+        big grid map's cleaning takes. Host side, not jitted.
+
+        **Raises** `GoalError` (outside the free space or on its boundary),
+        `NonFiniteCoordinateError`, `StartError` (a start in another component).
+        """
+        new = object.__new__(Environment)
+        set_ = object.__setattr__
+        for name in ("free", "grid", "bounds", "diameter", "tol", "components", "dim"):
+            set_(new, name, getattr(self, name))
+        if "_boundary" in self.__dict__:
+            set_(new, "_boundary", self.__dict__["_boundary"])
+        goal, goal_comp = new._check_goal(goal)
+        set_(new, "goal", goal)
+        starts, comp = new._check_starts(self.starts, goal_comp, self.__dict__.get("_start_components"))
+        set_(new, "starts", starts)
+        set_(new, "_start_components", comp)
+        return new
 
     def with_starts(self, starts: Any) -> Environment:
         """A new environment with this free space and goal and `starts` (validated again)."""
