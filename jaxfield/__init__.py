@@ -71,6 +71,7 @@ from ._dynamic import (
     faces_crossing as faces_crossing,
     remove_obstacle as remove_obstacle,
     with_faces as with_faces,
+    with_goal as with_goal,
 )
 from ._tune import (
     Parameterization as Parameterization,

@@ -16,11 +16,13 @@ import numpy as np
 from ._checks.certify import CertificationError, certify
 from ._errors import GoalError, PlanError, UnreachableCellsWarning
 from ._field.assemble import pack
+from ._field.pack import build_grid, regrid
 from ._field.params import apply_families
-from ._field.types import Field
+from ._field.types import Field, float_dtype
 from ._geometry.complex import CellComplex
 from ._geometry.decompose import METHODS, decompose_polygons
 from ._geometry.env import Environment
+from ._geometry.goal_cell import place_goal
 from ._plan import make_plan
 
 __all__ = ["decompose", "build_field"]
@@ -47,6 +49,20 @@ def decompose(env, method: str = "convex", *, goal=None) -> CellComplex:
     return CellComplex.from_polygons(cells, method=method)
 
 
+def _goal_on_complex(cx: CellComplex, goal, face_field, cell_field):
+    """A given complex and a goal: the goal cell as `decompose` would make it, cutting
+    only the cells around the goal (2-D); n-D complexes are used as they are."""
+    if cx.dim != 2:
+        return cx, None
+    placed = place_goal(cx, goal)
+    if placed.split and not (isinstance(face_field, str) and isinstance(cell_field, str)):
+        raise GoalError(
+            f"the goal {np.asarray(goal).tolist()} lies on or near a face of the given complex, so "
+            "a goal cell is cut and the cells change; per-cell arrays for face_field / cell_field "
+            "cannot follow: pass family names, or a complex with the goal well inside a cell")
+    return placed.complex, placed
+
+
 def build_field(
     env_or_complex,
     goal=None,
@@ -64,6 +80,11 @@ def build_field(
 
     Host side, not jitted. `env_or_complex`: an `Environment` (decomposed with
     `method`) or a ready `CellComplex`. `goal` defaults to the environment's goal.
+    Given a complex, nothing is decomposed: where the goal lies well inside a cell
+    (2-D: by the rule `decompose` applies) that cell is the goal cell; where it lies
+    on or near a face, only the cells around it are re-decomposed to cut a goal
+    cell out (see `with_goal`), and the given complex is kept in
+    `field.info.options["goal_base_complex"]`.
     `plan`: "dijkstra" (face-midpoint distances) or "bfs". Cells not connected
     to the goal are unreachable (NaN field); `field.info.plan.n_unreachable`
     counts them. Face fields are perpendicular (inward, outward on exit faces),
@@ -96,11 +117,22 @@ def build_field(
         env = env.with_goal(goal)  # validates the goal against the free space
     seconds = {}
     t0 = time.perf_counter()
+    placed = grid = None
     if env is None:
-        cx = env_or_complex
+        cx, placed = _goal_on_complex(env_or_complex, goal, face_field, cell_field)
+        if placed is not None and placed.split:
+            # the grid of the given cells, updated where the goal cell was cut, and
+            # kept so that `with_goal` starts again from the given complex
+            base_grid = build_grid(placed_base := env_or_complex, buckets_per_cell=buckets_per_cell)
+            # as the device stores it (`with_goal` reads it back from there)
+            dt = float_dtype()
+            base_grid = {k: v.astype(dt) if np.issubdtype(v.dtype, np.floating) else v
+                         for k, v in base_grid.items()}
+            grid = regrid(base_grid, cx, placed.old_to_new, cx.n_cells - placed.added)
+        seconds["goal_cell"] = time.perf_counter() - t0
     else:
         cx = decompose(env, method, goal=goal)
-    seconds["decompose"] = time.perf_counter() - t0
+        seconds["decompose"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
         pl = make_plan(cx, goal, method=plan)
@@ -121,8 +153,14 @@ def build_field(
         goal_radius=goal_radius,
         buckets_per_cell=buckets_per_cell,
         build_seconds=seconds,
+        grid=grid,
     )
     field = apply_families(field, face_field, cell_field, field_options)
+    if placed is not None and placed.split:
+        field.info.options.update(
+            goal_base_complex=placed_base, goal_base_grid=base_grid,
+            goal_split=dict(split=True, cells_replaced=int(placed.replaced.size),
+                            cells_added=int(placed.added), half_size=placed.half_size))
     if strict:
         cert = certify(field)
         if not cert.ok:

@@ -25,17 +25,17 @@ import numpy as np
 from ._build import build_field
 from ._checks.certify import certify
 from ._checks.sampled import free_space
-from ._errors import JaxfieldError, UnreachableCellsWarning
+from ._errors import GoalError, JaxfieldError, PlanError, UnreachableCellsWarning
 from ._field.assemble import pack
-from ._field.pack import plan_arrays, to_device
+from ._field.pack import goal_distances, grid_of, plan_arrays, regrid, to_device
 from ._field.params import apply_families, default_attractors, face_slots
-from ._field.types import Field, register_method
+from ._field.types import Field, FieldInfo, FieldParams, register_method
 from ._geometry.complex import CellComplex
 from ._geometry.decompose import decompose_polygons
 from ._geometry.env import Environment
 from ._plan import make_plan
 
-__all__ = ["with_faces", "faces_crossing", "add_obstacle", "remove_obstacle"]
+__all__ = ["with_faces", "with_goal", "faces_crossing", "add_obstacle", "remove_obstacle"]
 
 
 def _canonical(cx: CellComplex, face) -> tuple[int, int]:
@@ -98,6 +98,21 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     return out
 
 
+def _close(base: CellComplex, shut) -> CellComplex:
+    """`base` with the faces `shut` (canonical `(cell, face)` pairs) made boundary."""
+    if not shut:
+        return base
+    nb = base.face_neighbor.copy()
+    nbf = base.face_neighbor_face.copy()
+    for c, j in shut:
+        r = base.face_start[c] + j
+        m, mj = nb[r], nbf[r]
+        r2 = base.face_start[m] + mj
+        nb[[r, r2]] = -1
+        nbf[[r, r2]] = -1
+    return dataclasses.replace(base, face_neighbor=nb, face_neighbor_face=nbf)
+
+
 def with_faces(field: Field, closed=(), opened=()) -> Field:
     """Close and/or open faces between cells (doors) and replan (host side).
 
@@ -118,20 +133,173 @@ def with_faces(field: Field, closed=(), opened=()) -> Field:
     if both:
         raise ValueError(f"faces {sorted(both)} are both closed and opened")
     shut = (shut | set(closed)) - set(opened)
-    nb = base.face_neighbor.copy()
-    nbf = base.face_neighbor_face.copy()
-    for c, j in shut:
-        r = base.face_start[c] + j
-        m, mj = nb[r], nbf[r]
-        r2 = base.face_start[m] + mj
-        nb[[r, r2]] = -1
-        nbf[[r, r2]] = -1
-    cx = dataclasses.replace(base, face_neighbor=nb, face_neighbor_face=nbf)
+    cx = _close(base, shut)
     seconds = {"faces": time.perf_counter() - t0}
     out = _replan(field, cx, dict(base_complex=base, closed_faces=tuple(sorted(shut)),
                                   update="with_faces"), seconds)
     out.info.build_seconds["total"] = time.perf_counter() - t0
     return out
+
+
+# ---------------------------------------------------------------- many goals
+
+
+def _faces_in(src: CellComplex, faces, dst: CellComplex) -> list[tuple[int, int]]:
+    """Faces `(cell, face)` of `src` as faces of `dst` (the same edge, bitwise),
+    canonical; raises `GoalError` for a face `dst` does not have."""
+    if not faces:
+        return []
+    if src is dst:
+        return sorted(_canonical(dst, f) for f in faces)
+    nxt = dst._next_vertex
+    e = np.ascontiguousarray(np.concatenate([dst.vertex, dst.vertex[nxt]], axis=1) + 0.0)
+    keys = e.view(np.dtype((np.void, 32))).ravel()
+    order = np.argsort(keys)
+    skeys = keys[order]
+    out = []
+    for c, j in faces:
+        r = src.face_start[c] + j
+        a, b = src.vertex[r], src.vertex[src._next_vertex[r]]
+        k = np.ascontiguousarray(np.concatenate([a, b]) + 0.0).view(np.dtype((np.void, 32)))
+        i = int(np.searchsorted(skeys, k[0]))
+        if i >= len(skeys) or skeys[i] != k[0]:
+            raise GoalError(
+                f"closed face {(int(c), int(j))} belongs to the cells cut for the previous goal; "
+                "open it (field.with_faces(opened=...)) before moving the goal")
+        r2 = int(order[i])
+        out.append(_canonical(dst, (int(dst.face_cell[r2]), int(dst.face_local[r2]))))
+    return sorted(set(out))
+
+
+def _regoal(field: Field, cx: CellComplex, plan, env, goal_radius, seconds) -> Field:
+    """`pack(cx, plan, grid=<field's grid>)` for a complex with the cells of `field`:
+    the arrays that only depend on the cells (normals, offsets, masks, the location
+    grid) are kept on the device and only those that depend on the goal and the
+    plan are made and sent (one transfer of 9 small arrays instead of 20: most of
+    a re-goal of a small map). The values are the ones `pack_geometry` computes;
+    `tests/test_goals.py` checks every array against a full build."""
+    t0 = time.perf_counter()
+    geom = field.geometry
+    C, F = geom.normals.shape[:2]
+    slot, vectors, _ = face_slots(cx, plan)
+    neighbor, slot_, exit_face, kind = plan_arrays(cx, plan, slot, F)
+    weight = np.zeros((C, F))
+    weight[cx.face_cell, cx.face_local] = 1.0
+    gd = goal_distances(cx, plan)
+    weight[plan.goal_cell, : len(gd)] = 1.0 / gd
+    bounds = cx.bounds
+    if goal_radius is None:
+        goal_radius = min(0.5 * float(gd.min()), 0.05 * float(np.linalg.norm(bounds[1] - bounds[0])))
+    if not (0 < goal_radius <= gd.min()):
+        raise ValueError(
+            f"goal_radius must be in (0, {gd.min():.6g}] (the goal's distance to its cell's "
+            f"faces), got {goal_radius}")
+    host = [weight, neighbor, slot_, exit_face, kind, plan.goal, np.float64(goal_radius),
+            default_attractors(cx, plan), vectors]
+    w_, nb_, sl_, ex_, kd_, g_, gr_, att_, fv_ = to_device(host, field.dtype)
+    geom = dataclasses.replace(geom, face_weight=w_, neighbor=nb_, face_slot=sl_, exit_face=ex_,
+                               cell_kind=kd_, goal=g_, goal_radius=gr_)
+    seconds["pack"] = time.perf_counter() - t0
+    info = FieldInfo(complex=cx, plan=plan, environment=env, bounds=bounds, build_seconds=seconds,
+                     options=dict(goal_radius=float(goal_radius),
+                                  buckets_per_cell=field.info.options.get("buckets_per_cell", 2.0)))
+    return Field(geometry=geom, params=FieldParams(attractor=att_, face_vectors=fv_), info=info)
+
+
+def with_goal(field: Field, goal, *, goal_radius: float | None = None) -> Field:
+    """The field of the same map for another `goal`, without decomposing it again.
+
+    Host side, not jitted. The goal is validated against the free space only
+    (`GoalError` outside it or on its boundary). Where the goal lies well inside
+    a cell of the decomposition, the cells, the location grid and every geometry
+    array stay as they are and only the plan and the parameters are redone: the
+    result equals `build_field` with that goal (same plan, same vectors). Where it
+    lies on a face or near one, only the cells around it are re-decomposed to cut
+    the goal cell out, as the decomposition does (see
+    `jaxfield._geometry.goal_cell`), and the location grid is updated in those
+    buckets. The decomposition before any goal cell was cut is kept
+    (`field.info.options["goal_base_complex"]`) and every later `with_goal`
+    starts from it, so the cells do not drift over many goals.
+
+    Kept from the field: the decomposition method, the plan method, the face and
+    cell families with their `field_options` (user-supplied arrays fall back to
+    the defaults, as in `with_faces`), `buckets_per_cell`, and the closed faces
+    (a goal cell is never cut across a closed face). `goal_radius`: default half
+    the goal's distance to its cell's faces, at most 5% of the map diameter, as in
+    `build_field`. `field.info.options["goal_split"]` says whether cells were cut
+    and how many. Returns a new `Field`; the input is unchanged.
+    """
+    from ._geometry.goal_cell import place_goal
+
+    t0 = time.perf_counter()
+    info = field.info
+    o = info.options
+    goal = np.asarray(goal, dtype=np.float64).reshape(-1)
+    if goal.shape != (field.dim,) or not np.all(np.isfinite(goal)):
+        raise GoalError(f"goal must be a finite point of dimension {field.dim}, got {goal.tolist()}")
+    now = o.get("base_complex", info.complex)  # the current cells, doors open
+    base = o.get("goal_base_complex", now)  # before any goal cell was cut
+    env = info.environment
+    new_env = None if env is None else env.with_goal(goal)  # GoalError outside the free space
+    shut = _faces_in(now, o.get("closed_faces", ()), base)
+    seconds = {}
+    if base.dim == 2:
+        placed = place_goal(base, goal, closed=shut)
+        cx, old_to_new = placed.complex, placed.old_to_new
+        split = placed.split
+    else:  # n-D complexes: no goal cell is cut; the goal must be inside a cell
+        from ._plan import find_cell
+
+        if find_cell(base, goal) < 0:
+            raise GoalError(f"goal {goal.tolist()} lies in no cell of the complex")
+        cx, old_to_new, split, placed = base, np.arange(base.n_cells), False, None
+    shut_new = []
+    for c, j in shut:
+        if old_to_new[c] < 0:  # the other side of the face was kept
+            r = base.face_start[c] + j
+            c, j = int(base.face_neighbor[r]), int(base.face_neighbor_face[r])
+        shut_new.append(_canonical(cx, (int(old_to_new[c]), j)))
+    shut_new = tuple(sorted(set(shut_new)))
+    seconds["goal_cell"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    planned = _close(cx, shut_new)
+    try:
+        plan = make_plan(planned, goal, method=info.plan.method)
+    except PlanError as e:
+        raise GoalError(str(e)) from None
+    seconds["plan"] = time.perf_counter() - t1
+    if plan.n_unreachable:
+        warnings.warn(f"{plan.n_unreachable} of {cx.n_cells} cells are not connected to the goal's "
+                      "cell; the field is NaN there", UnreachableCellsWarning, stacklevel=2)
+    t1 = time.perf_counter()
+    base_grid = o.get("goal_base_grid")
+    if base_grid is None:
+        base_grid = grid_of(field.geometry) if now is base else None
+    if not split and now is base:  # the same cells as `field`: keep its geometry arrays
+        out = _regoal(field, planned, plan, new_env, goal_radius, seconds)
+    else:
+        if base_grid is None:  # pragma: no cover - goal_base_grid is stored with every cut
+            grid = None
+        elif split:
+            grid = regrid(base_grid, cx, old_to_new, cx.n_cells - placed.added)
+        else:
+            grid = base_grid
+        seconds["grid"] = time.perf_counter() - t1
+        out = pack(planned, plan, environment=new_env, goal_radius=goal_radius,
+                   buckets_per_cell=o.get("buckets_per_cell", 2.0), dtype=field.dtype,
+                   build_seconds=seconds, grid=grid)
+    out = apply_families(out, *_families(o), o.get("field_options"))
+    options = dict(o)
+    options.update(out.info.options)
+    options.update(update="with_goal", base_complex=cx, closed_faces=shut_new,
+                   goal_base_complex=base, goal_base_grid=base_grid,
+                   goal_split=dict(split=bool(split),
+                                   cells_replaced=0 if placed is None else int(placed.replaced.size),
+                                   cells_added=0 if placed is None else int(placed.added),
+                                   half_size=0.0 if placed is None else placed.half_size))
+    seconds = {**seconds, **out.info.build_seconds, "total": time.perf_counter() - t0}
+    return dataclasses.replace(out, info=dataclasses.replace(out.info, options=options,
+                                                             build_seconds=seconds))
 
 
 # ---------------------------------------------------------------- obstacles
@@ -240,3 +408,4 @@ def remove_obstacle(field: Field, obstacle, *, local: bool = True) -> Field:
 
 
 register_method("with_faces", with_faces)
+register_method("with_goal", with_goal)

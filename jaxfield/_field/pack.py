@@ -16,8 +16,8 @@ from .._geometry.complex import CellComplex
 from .._plan import Plan
 from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
-__all__ = ["round_faces", "build_grid", "plan_arrays", "pack_geometry", "goal_distances",
-           "to_device"]
+__all__ = ["round_faces", "build_grid", "grid_of", "regrid", "plan_arrays", "pack_geometry",
+           "goal_distances", "to_device"]
 
 
 def round_faces(f: int) -> int:
@@ -151,6 +151,77 @@ def build_grid(
         k0 = int(np.argmax(tail <= miss)) + 1
     return dict(lo=lo, inv_h=1.0 / h_axis, shape=shape, strides=strides,
                 cells=cells[:, :k0], overflow=cells[:, k0:], edges=edges_out)
+
+
+def grid_of(geom: FieldGeometry) -> dict:
+    """The location grid of a packed field as the host dict `build_grid` returns
+    (to reuse it for a field of the same cells)."""
+    names = ("lo", "inv_h", "shape", "strides", "cells", "overflow", "edges")
+    return {k: np.asarray(getattr(geom, "grid_" + k)) for k in names}
+
+
+def regrid(grid: dict, cx: CellComplex, old_to_new: np.ndarray, first_new: int) -> dict:
+    """The location grid of `cx`, made from `grid` (a 2-D uniform grid of a complex
+    that differs from `cx` only in a few cells) instead of from scratch (host side).
+
+    `old_to_new`: the new index of every old cell (-1 for the cells replaced);
+    cells `first_new:` of `cx` are the new ones (they cover exactly what the
+    replaced cells covered). The bucket geometry is kept; the buckets meeting the
+    new cells' bounding box list again every cell that meets them, largest share
+    first, as `build_grid` orders them; elsewhere only the cell ids are renumbered.
+    The primary width `K0` is kept and the overflow columns grow if a bucket needs
+    more.
+    """
+    import shapely
+
+    if cx.dim != 2 or grid["edges"].shape[1]:
+        raise ValueError("regrid works on 2-D uniform grids")
+    old_to_new = np.asarray(old_to_new)
+    k0 = grid["cells"].shape[1]
+    rows = np.concatenate([grid["cells"], grid["overflow"]], axis=1)
+    rows = np.where(rows >= 0, old_to_new[np.maximum(rows, 0)], -1)
+    shape, strides = grid["shape"].astype(np.int64), grid["strides"].astype(np.int64)
+    h = 1.0 / grid["inv_h"]
+    lo = grid["lo"]
+    new = np.arange(first_new, cx.n_cells)
+    rs = cx.vertex_start
+    vrows = np.concatenate([np.arange(rs[c], rs[c + 1]) for c in new])
+    v = cx.vertex[vrows]
+    a = np.clip(np.floor((np.array([v[:, 0].min(), v[:, 1].min()]) - lo) / h).astype(np.int64), 0, shape - 1)
+    b = np.clip(np.floor((np.array([v[:, 0].max(), v[:, 1].max()]) - lo) / h).astype(np.int64), 0, shape - 1)
+    ij = np.stack(np.meshgrid(np.arange(a[0], b[0] + 1), np.arange(a[1], b[1] + 1), indexing="ij"), -1)
+    ij = ij.reshape(-1, 2)
+    bucket = ij @ strides
+    # the old cells still listed there, and the new cells meeting each bucket
+    old = rows[bucket]
+    bi, kk = np.nonzero(old >= 0)
+    b_old, c_old = bucket[bi], old[bi, kk]
+    owner = np.repeat(np.arange(new.size), np.diff(rs)[new])
+    tree = shapely.STRtree(shapely.polygons(shapely.linearrings(v, indices=owner)))
+    pad = 1e-6 * h  # the device finds buckets in float32: list a cell grazing a bucket too
+    blo = lo + ij * h - pad
+    bhi = lo + ij * h + h + pad
+    qi, ci = tree.query(shapely.box(blo[:, 0], blo[:, 1], bhi[:, 0], bhi[:, 1]), predicate="intersects")
+    bk = np.concatenate([b_old, bucket[qi]])
+    ck = np.concatenate([c_old, new[ci]])
+    starts = cx.vertex_start[:-1]
+    x, y = cx.vertex[:, 0], cx.vertex[:, 1]
+    vmin = np.stack([np.minimum.reduceat(x, starts)[ck], np.minimum.reduceat(y, starts)[ck]], 1)
+    vmax = np.stack([np.maximum.reduceat(x, starts)[ck], np.maximum.reduceat(y, starts)[ck]], 1)
+    bc = np.stack(np.unravel_index(bk, tuple(shape)), axis=1)
+    b0 = lo + bc * h
+    share = np.prod(np.clip(np.minimum(b0 + h, vmax) - np.maximum(b0, vmin), 0, None), axis=1)
+    order = np.lexsort((ck, -share, bk))
+    bk, ck = bk[order], ck[order]
+    counts = np.bincount(bk, minlength=int(np.prod(shape)))
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    pos = np.arange(len(bk)) - first[bk]
+    width = max(rows.shape[1], int(pos.max()) + 1 if len(pos) else 1)
+    out = np.full((rows.shape[0], width), -1, dtype=np.int64)
+    out[:, : rows.shape[1]] = rows
+    out[bucket] = -1
+    out[bk, pos] = ck
+    return dict(grid, cells=out[:, :k0], overflow=out[:, k0:])
 
 
 def _breakpoints(cx: CellComplex, max_buckets: int, per_axis: int = 64, per_cell: float = 8.0):

@@ -174,6 +174,12 @@ class Field:
         decomposition (host side). See `jaxfield.with_faces`."""
         return _upper("with_faces")(self, closed=closed, opened=opened)
 
+    def with_goal(self, goal, *, goal_radius=None) -> "Field":
+        """The field of the same decomposition for another goal: replanned and
+        re-parameterised, a goal cell cut only where the goal lies on or near a
+        face (host side). See `jaxfield.with_goal`."""
+        return _upper("with_goal")(self, goal, goal_radius=goal_radius)
+
 
 # Methods of `Field` implemented by higher layers (changing environments need the
 # plan, the parameters and the checks, which all sit above this module). Those
