@@ -31,6 +31,11 @@ from ._geometry.env import (
     load_environment as load_environment,
 )
 from ._geometry.complex import CellComplex as CellComplex
+from ._geometry.geodesic import (
+    Geodesic as Geodesic,
+    geodesic as geodesic,
+    geodesic_distance as geodesic_distance,
+)
 from ._geometry.decompose.nd import (
     decompose_arrangement as decompose_arrangement,
     decompose_boxes as decompose_boxes,

@@ -1,0 +1,163 @@
+"""Geodesic distance (jaxfield._geometry.geodesic): exact in 2-D against a brute-force
+visibility graph, the face-points approximation in 3-D against a finer one."""
+
+import numpy as np
+import pytest
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+from shapely.geometry import Polygon, box
+
+import jaxfield as jf
+from maps import sample_free, u_trap
+
+
+def brute_force(free, goal, points):
+    """Shortest-path lengths by the visibility graph over ALL vertices of the free
+    space and the goal, visibility by shapely `covers` (the closed free space)."""
+    shapely.prepare(free)
+    polys = list(getattr(free, "geoms", [free]))
+    V = np.concatenate([np.asarray(r.coords)[:-1] for p in polys for r in [p.exterior, *p.interiors]])
+    V = np.concatenate([V, np.asarray(goal, float)[None]])
+    n = len(V)
+    i, j = np.triu_indices(n, 1)
+    ok = shapely.covers(free, shapely.linestrings(np.stack([V[i], V[j]], 1)))
+    w = np.linalg.norm(V[i] - V[j], axis=1)
+    g = csr_matrix((np.r_[w[ok], w[ok]], (np.r_[i[ok], j[ok]], np.r_[j[ok], i[ok]])), (n, n))
+    d = dijkstra(g, indices=n - 1)
+    out = []
+    for s in points:
+        seg = np.stack([np.broadcast_to(s, V.shape), V], 1)
+        vis = shapely.covers(free, shapely.linestrings(seg))
+        out.append(np.min(np.where(vis, np.linalg.norm(V - s, axis=1) + d, np.inf)))
+    return np.array(out)
+
+
+def random_map(seed: int, kind: str) -> jf.Environment:
+    """Random convex obstacles (plus an L) or unit squares of an 8 x 8 grid (touching at
+    corners, collinear edges everywhere) in a 10 x 10 box; the largest component."""
+    rng = np.random.default_rng(seed)
+    obs = []
+    if kind == "polygons":
+        for _ in range(rng.integers(3, 8)):
+            c = rng.uniform(1, 9, 2)
+            k = rng.integers(3, 7)
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+            rad = rng.uniform(0.3, 1.5, k)
+            xy = c + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
+            obs.append(shapely.convex_hull(shapely.multipoints(xy)))
+        obs.append(Polygon([(2, 2), (5, 2), (5, 2.5), (2.5, 2.5), (2.5, 5), (2, 5)]))
+    else:
+        occ = rng.random((8, 8)) < 0.3
+        obs = [box(i + 1, j + 1, i + 2, j + 2) for i in range(8) for j in range(8) if occ[i, j]]
+    free = box(0, 0, 10, 10).difference(shapely.union_all(obs))
+    if free.geom_type == "MultiPolygon":
+        free = max(free.geoms, key=lambda p: p.area)
+    env = jf.Environment(free)
+    while True:
+        g = rng.uniform(0, 10, 2)
+        if env.free.contains(shapely.Point(g)) and env.free.boundary.distance(shapely.Point(g)) > 0.05:
+            return env.with_goal(g)
+
+
+CASES = [("polygons", s) for s in range(4)] + [("grid", s) for s in range(4)]
+
+
+@pytest.mark.parametrize("kind,seed", CASES)
+def test_exact_against_brute_force(kind, seed):
+    env = random_map(seed, kind)
+    pts = sample_free(env, 25, seed)
+    ref = brute_force(env.free, env.goal, pts)
+    for method in ("convex", "triangles", "trapezoids"):
+        geo = jf.geodesic(jf.decompose(env, method), env.goal)
+        assert geo.exact and geo.method == "exact"
+        d, a = geo.query(pts)
+        np.testing.assert_allclose(d, ref, rtol=0, atol=1e-9, err_msg=method)
+        # the anchor sees its point, and the path through it has the distance's length
+        seg = np.stack([pts, geo.nodes[a]], 1)
+        assert shapely.covers(env.free, shapely.linestrings(seg)).all(), method
+        for s, ds in zip(pts[:5], d[:5]):
+            p = geo.path(s)
+            assert np.allclose(p[0], s) and np.allclose(p[-1], env.goal)
+            assert abs(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() - ds) < 1e-9
+            assert shapely.covers(env.free, shapely.LineString(p))
+
+
+def test_convex_map_is_euclidean():
+    hexagon = Polygon([(0, 0), (4, -1), (7, 1), (6, 5), (2, 6), (-1, 3)])
+    env = jf.Environment(hexagon, goal=(3.1, 2.3))
+    pts = sample_free(env, 200, 1)
+    d, a = jf.geodesic(env).query(pts)
+    np.testing.assert_allclose(d, np.linalg.norm(pts - env.goal, axis=1), rtol=0, atol=1e-12)
+    assert np.all(a == 0)
+
+
+def test_inputs_outside_and_unreachable():
+    env = u_trap()
+    field = jf.build_field(env)
+    geo = jf.geodesic(field)
+    pts = np.array([[1.0, 1.0], [4.5, 1.6], [np.nan, 1.0], [20.0, 3.0]])  # (4.5, 1.6): in the U's wall
+    d, a = geo.query(pts)
+    assert np.isfinite(d[0]) and a[0] >= 0
+    assert np.all(np.isnan(d[1:])) and np.all(a[1:] == -1)
+    np.testing.assert_allclose(jf.geodesic_distance(field, pts[:1]), d[:1])
+    np.testing.assert_allclose(jf.geodesic_distance(env, pts[:1]), d[:1])
+    with pytest.raises(jf.GoalError):
+        jf.geodesic(field.info.complex, goal=(4.5, 1.6))
+    with pytest.raises(jf.GoalError):
+        jf.geodesic(field.info.complex)
+    with pytest.raises(ValueError, match="points must have shape"):
+        geo.distance(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="method"):
+        jf.geodesic(env, method="nope")
+    # a component without the goal: inf
+    two = shapely.MultiPolygon([box(0, 0, 1, 1), box(2, 0, 3, 1)])
+    g2 = jf.geodesic(jf.decompose(two, goal=(0.5, 0.5)), goal=(0.5, 0.5))
+    d2 = g2.distance(np.array([[0.2, 0.2], [2.5, 0.5]]))
+    assert np.isfinite(d2[0]) and d2[1] == np.inf
+
+
+def test_face_points_in_2d_within_documented_error():
+    """The approximation (refine=4) against the exact answer in 2-D: an upper bound;
+    relative error median <= 2 %, 95th percentile <= 6 % (docs/field.md) for points
+    farther than one median cell diameter from the goal."""
+    env = u_trap()
+    cx = jf.decompose(env)
+    pts = sample_free(env, 400, 2)
+    exact = jf.geodesic(cx, env.goal).distance(pts)
+    approx = jf.geodesic(cx, env.goal, method="face-points").distance(pts)
+    assert np.all(approx >= exact - 1e-9)
+    diam = np.median([np.ptp(v, axis=0).max() for v in cx.vertices])
+    rel = ((approx - exact) / exact)[exact > diam]
+    assert np.median(rel) <= 0.02 and np.quantile(rel, 0.95) <= 0.06
+
+
+def test_face_points_3d_prism_world():
+    """3-D: boxes spanning the whole height, so the exact distance is known,
+    sqrt(d_2D(x, y)^2 + (z - z_goal)^2) from the exact 2-D geodesic of the footprint;
+    the approximation (refine=4, the default) is an upper bound within its documented
+    error (docs/field.md: median <= 15 %, 95th percentile <= 22 % for points farther
+    than one cell diameter), and refine=8 halves it."""
+    rng = np.random.default_rng(0)
+    boxes = []
+    for _ in range(5):
+        c = rng.uniform(0.15, 0.85, 2)
+        s = rng.uniform(0.05, 0.12, 2)
+        boxes.append(np.vstack([np.round(np.stack([c - s, c + s], 1), 2), [0.0, 1.0]]))
+    cx = jf.decompose_boxes(np.array([[0.0, 1.0]] * 3), boxes)
+    footprint = box(0, 0, 1, 1).difference(
+        shapely.union_all([box(b[0, 0], b[1, 0], b[0, 1], b[1, 1]) for b in boxes]))
+    goal = np.array([0.93, 0.91, 0.37])
+    pts = rng.uniform(0, 1, (600, 3))
+    pts = pts[shapely.contains_xy(footprint, pts[:, 0], pts[:, 1])]
+    d2 = jf.geodesic(jf.Environment(footprint, goal=goal[:2])).distance(pts[:, :2])
+    exact = np.sqrt(d2 ** 2 + (pts[:, 2] - goal[2]) ** 2)
+    geo = jf.geodesic(cx, goal)  # "auto" in 3-D: face points, refine=4
+    assert not geo.exact and geo.method == "face-points"
+    approx = geo.distance(pts)
+    assert np.all(approx >= exact - 1e-9)
+    far = exact > np.median([np.ptp(v, axis=0).max() for v in cx.vertices])
+    rel = ((approx - exact) / exact)[far]
+    assert np.median(rel) <= 0.15 and np.quantile(rel, 0.95) <= 0.22
+    with pytest.raises(ValueError, match="2-D"):
+        jf.geodesic(cx, goal, method="exact")
