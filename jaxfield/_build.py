@@ -52,11 +52,11 @@ def build_field(
     goal=None,
     *,
     method: str = "convex",
-    plan: str = "dijkstra",
+    plan: str = "auto",
     goal_radius: float | None = None,
     buckets_per_cell: float = 2.0,
-    face_field="normal",
-    cell_field="exit-centroid",
+    face_field="geodesic",
+    cell_field="geodesic",
     strict: bool = False,
     field_options: dict | None = None,
 ) -> Field:
@@ -64,19 +64,29 @@ def build_field(
 
     Host side, not jitted. `env_or_complex`: an `Environment` (decomposed with
     `method`) or a ready `CellComplex`. `goal` defaults to the environment's goal.
-    `plan`: "dijkstra" (face-midpoint distances) or "bfs". Cells not connected
-    to the goal are unreachable (NaN field); `field.info.plan.n_unreachable`
-    counts them. Face fields are perpendicular (inward, outward on exit faces),
-    cell fields aim at the exit face's centroid, the goal cell's at the goal.
+    `plan`: "auto" (default: "geodesic" in 2-D, where the exact shortest-path
+    distance exists, "dijkstra" otherwise), "geodesic" (each cell exits where
+    its shortest paths to the goal leave it), "dijkstra" (face-midpoint
+    distances) or "bfs". Cells not connected to the goal are unreachable (NaN
+    field); `field.info.plan.n_unreachable` counts them. By default the cell
+    fields aim at each cell's anchor (the next bend of its shortest paths, or
+    the goal) as far as Proposition 2 allows and the face fields follow the
+    shortest paths, so the trajectories are close to the shortest paths.
 
     Field families (section IV-D; see `jaxfield._field.params`): `face_field` is one of
-    "normal" (default), "toward-exit", "away-from-exit", "centroid", or an
+    "geodesic" (default), "normal" (perpendicular: the default before the
+    geodesic plan), "toward-exit", "away-from-exit", "centroid", or an
     `(S, d)` array of face vectors (one per `face_slot` row); `cell_field` is one
-    of "exit-centroid" (default), "exit-point", "beyond-exit", "constant", or a
-    `(C, d)` array of attractors. `field_options` tunes them: `margin` (0.2, the
-    cosine margin the projected face fields keep), `exit_point` (0.25, position
-    along the exit face), `depth` (0.25 cell diameters beyond the exit face),
-    `constant_distance` (100 cell diameters). With `strict=True` the field is
+    of "geodesic" (default), "exit-centroid" (the exit face's centroid: the
+    earlier default), "exit-point", "beyond-exit", "constant", or a `(C, d)`
+    array of attractors. `field_options` tunes them: `margin` (0.2, the cosine
+    margin the projected "toward-exit"/"away-from-exit"/"centroid" face fields
+    keep), `geodesic_margin` (0.05, the same for "geodesic"), `clearance` (0.05:
+    the geodesic crossing points stay this fraction of the exit face's length
+    from its ends), `exit_point` (0.25, position along the exit face), `depth`
+    (0.25 cell diameters beyond the exit face), `constant_distance` (100 cell
+    diameters). The paper's original construction is
+    `plan="dijkstra", face_field="normal", cell_field="exit-centroid"`. With `strict=True` the field is
     certified (`jaxfield.certify`) and a field that breaks a condition raises
     `CertificationError` listing the violations.
     """

@@ -5,8 +5,14 @@ face and cell vector fields of section IV-D, their admissible sets, and
 
 Face fields (one constant vector per face slot, see `face_slots`):
 
+* `"geodesic"` (default): along the shortest path to the goal. On a face the
+  plan crosses, the direction from the point where the exiting cell's shortest
+  paths cross it to the attractor of the cell they enter (the goal in the goal
+  cell); on any other face, from its centroid to its own cell's attractor. Both
+  are admissible up to the margin (an attractor inside Proposition 2's set makes
+  them satisfy Definition 3 weakly), then projected as below;
 * `"normal"`: perpendicular to the face - inward, outward on the exit face
-  (the paper's default; admissible by construction);
+  (the paper's default until the geodesic plan; admissible by construction);
 * `"toward-exit"`: aim from the face's centroid at the cell's exit-face centroid
   (the goal in the goal cell; for a face the plan crosses, at the exit of the cell
   the trajectory enters), as much as the constraints allow: short paths;
@@ -23,7 +29,19 @@ so the result is strictly admissible with margin > 0.
 
 Cell fields (the attractor p of `unit(p - x)` per intermediate cell):
 
-* `"exit-centroid"` (default): the exit face's centroid;
+* `"geodesic"` (default): the cell's *anchor* - the next bend of its shortest
+  paths, or the goal where the cell sees it (`jaxfield._plan.plan_anchors`) -
+  placed inside Proposition 2's set. From the point q where the segment from
+  the cell's centroid to the anchor crosses the exit face (kept `clearance`
+  times the face's length away from the face's ends, which are obstacle
+  corners or other cells' corners), p moves towards the anchor as far as the
+  set allows: p = q + t (anchor - q), t <= 1 the largest step that keeps p
+  inside every other face's half-space (by half q's distance to it, at most
+  the clearance). So p is the anchor when the anchor is admissible, and the
+  admissible point on the way to it otherwise. A cell without an anchor keeps
+  the exit centroid;
+* `"exit-centroid"`: the exit face's centroid (the default until the
+  geodesic plan);
 * `"exit-point"`: a point of the exit face, `(1 - t) y_0 + t y_1` for its first and
   last vertex, `t = exit_point` in [0, 1];
 * `"beyond-exit"`: the exit centroid moved `depth` cell diameters along the exit
@@ -44,15 +62,17 @@ import numpy as np
 
 from .._geometry.complex import CellComplex
 from .pack import to_device
-from .._plan import Plan
+from .._plan import Plan, plan_anchors
 from .types import CELL_CONSTANT, CELL_INTERMEDIATE
 
 __all__ = ["FACE_FIELDS", "CELL_FIELDS", "DEFAULT_OPTIONS", "face_slots", "default_attractors",
-           "face_vectors", "slot_constraints", "attractors", "admissible", "apply_families"]
+           "face_vectors", "slot_constraints", "attractors", "admissible", "apply_families",
+           "geodesic_attractors", "geodesic_face_vectors"]
 
-FACE_FIELDS = ("normal", "toward-exit", "away-from-exit", "centroid")
-CELL_FIELDS = ("exit-centroid", "exit-point", "beyond-exit", "constant")
-DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0)
+FACE_FIELDS = ("geodesic", "normal", "toward-exit", "away-from-exit", "centroid")
+CELL_FIELDS = ("geodesic", "exit-centroid", "exit-point", "beyond-exit", "constant")
+DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0,
+                       clearance=0.05, geodesic_margin=0.05)
 
 
 def face_slots(cx: CellComplex, plan: Plan):
@@ -100,20 +120,35 @@ def _diameters(cx: CellComplex) -> np.ndarray:
     return np.array([float(np.ptp(v, axis=0).max()) or 1.0 for v in cx.vertices])
 
 
-def _row_constraints(cx: CellComplex, plan: Plan, row: int) -> list[np.ndarray]:
-    """Unit constraint normals a (a . V > 0 needed) of one face row (cell c, face j)."""
-    c, j = int(cx.face_cell[row]), int(cx.face_local[row])
-    n = cx.face_normal[row]
-    if not plan.reachable[c]:
-        return [-n]
-    if c == plan.goal_cell:
-        fv = np.asarray(cx.face_vertices[c][j])
-        return [-n] + list(_unit(plan.goal - fv))
-    e = int(plan.exit_face[c])
-    if j == e:
-        return [n]
-    ne = cx.normals[c][e]
-    return [-n, _unit(ne - n)]
+def _row_constraints(cx: CellComplex, plan: Plan):
+    """Unit constraint normals a (a . V > 0 needed) of every face row (cell c,
+    face j), vectorised: `(E, K, d)` and the mask `(E, K)`. Unreachable cell:
+    inward; goal cell: inward and towards the goal from each face vertex; exit
+    face: outward; any other face: inward and across the bisector with the
+    cell's exit face (Definition 3)."""
+    E, d = cx.face_normal.shape
+    c, j = cx.face_cell, cx.face_local
+    n = cx.face_normal
+    g = plan.goal_cell
+    grows = np.arange(cx.face_start[g], cx.face_start[g + 1])
+    gverts = [np.asarray(cx.face_vertices[g][k], dtype=np.float64) for k in range(len(grows))]
+    K = max(2, 1 + max(len(v) for v in gverts))
+    A = np.zeros((E, K, d))
+    M = np.zeros((E, K), bool)
+    e = plan.exit_face[c]
+    reach = plan.reachable[c]
+    is_exit = reach & (c != g) & (e == j)
+    other = reach & (c != g) & (e != j)
+    A[:, 0] = np.where(is_exit[:, None], n, -n)
+    M[:, 0] = True
+    ne = cx.face_normal[cx.face_start[c] + np.maximum(e, 0)]
+    A[:, 1] = np.where(other[:, None], _unit(ne - n), 0.0)
+    M[:, 1] = other
+    for k, r in enumerate(grows):
+        u = _unit(plan.goal - gverts[k])
+        A[r, 1:1 + len(u)] = u
+        M[r, 1:1 + len(u)] = True
+    return A, M
 
 
 def _target(cx: CellComplex, plan: Plan, cell: int, kind: str) -> np.ndarray:
@@ -159,32 +194,50 @@ def admissible(desired, A, amask, v0, margin, iters: int = 50):
     return _unit(V)
 
 
+def _slot_rows(slot: np.ndarray, S: int) -> np.ndarray:
+    """`(S, 2)` the face rows of each slot, in row order (-1: a slot of one row)."""
+    order = np.argsort(slot, kind="stable")
+    start = np.searchsorted(slot[order], np.arange(S + 1))
+    cnt = np.diff(start)
+    out = np.full((S, 2), -1, dtype=np.int64)
+    out[:, 0] = order[start[:-1]]
+    two = cnt > 1
+    out[two, 1] = order[start[:-1][two] + 1]
+    return out
+
+
 def slot_constraints(cx: CellComplex, plan: Plan):
     """The admissible cone of every face slot: `A (S, K, d)` unit constraint
     normals (`a . unit(V) > 0` needed; Definition 3 in every cell using the slot,
     and the goal-cell cone), `amask (S, K)`, the perpendicular vectors `v0 (S, d)`
-    (always admissible), the face rows of each slot and whether it is shared."""
+    (always admissible), the face rows of each slot and whether it is shared.
+    Vectorised over slots."""
     slot, v0, shared = face_slots(cx, plan)
     S, d = v0.shape
-    rows_of = [[] for _ in range(S)]
-    for r, s in enumerate(slot):
-        rows_of[s].append(r)
-    cons = [sum((_row_constraints(cx, plan, r) for r in rows), []) for rows in rows_of]
-    K = max(len(a) for a in cons)
-    A = np.zeros((S, K, d))
-    amask = np.zeros((S, K), bool)
-    for s, a in enumerate(cons):
-        A[s, : len(a)] = a
-        amask[s, : len(a)] = True
-    return A, amask, v0, rows_of, shared
+    RA, RM = _row_constraints(cx, plan)
+    pair = _slot_rows(slot, S)
+    second = pair[:, 1] >= 0
+    A = np.concatenate([RA[pair[:, 0]], np.where(second[:, None, None], RA[np.maximum(pair[:, 1], 0)], 0.0)], 1)
+    M = np.concatenate([RM[pair[:, 0]], RM[np.maximum(pair[:, 1], 0)] & second[:, None]], 1)
+    # real constraints first (in row order), then trim the padding
+    order = np.argsort(~M, axis=1, kind="stable")
+    A = np.take_along_axis(A, order[..., None], 1)
+    M = np.take_along_axis(M, order, 1)
+    K = int(M.sum(1).max())
+    rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
+    return A[:, :K], M[:, :K], v0, rows_of, shared
 
 
-def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2):
+def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2,
+                 clearance: float = 0.05):
     """Face vectors `(S, d)` of a named family (host side; rows as `face_slot`)."""
     if family not in FACE_FIELDS:
         raise ValueError(f"face_field must be one of {FACE_FIELDS} or an (S, d) array, got {family!r}")
     if family == "normal":
         return face_slots(cx, plan)[1]
+    if family == "geodesic":
+        att, cross = geodesic_attractors(cx, plan, clearance=clearance)
+        return geodesic_face_vectors(cx, plan, att, cross, margin=margin)
     A, amask, v0, rows_of, shared = slot_constraints(cx, plan)
     S, d = v0.shape
     kind = "centroid" if family == "centroid" else "exit"
@@ -204,6 +257,111 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     return admissible(_unit(desired), A, amask, v0, margin)
 
 
+def _padded_faces(cx: CellComplex):
+    """`(rows (C, F), valid (C, F), normals (C, F, d), offsets (C, F))` of the cells'
+    faces, padded (offset +inf, normal 0)."""
+    cnt = cx.face_counts
+    k = np.arange(int(cnt.max()))
+    valid = k[None, :] < cnt[:, None]
+    rows = np.where(valid, cx.face_start[:-1, None] + k[None, :], 0)
+    N = np.where(valid[..., None], cx.face_normal[rows], 0.0)
+    O = np.where(valid, cx.face_offset[rows], np.inf)
+    return rows, valid, N, O
+
+
+def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05):
+    """Attractors of the `"geodesic"` cell field and the points where each cell's
+    shortest paths cross its exit face (host side, vectorised; see the module
+    docstring). Returns `(attractor (C, d), crossing (C, d))`; cells without an
+    anchor keep the exit centroid for both."""
+    if not 0 <= clearance < 0.5:
+        raise ValueError(f"clearance must be in [0, 0.5), got {clearance}")
+    geo, anchor = plan_anchors(cx, plan)
+    att = default_attractors(cx, plan)
+    cross = att.copy()
+    cells = np.flatnonzero((plan.exit_face >= 0) & (anchor >= 0))
+    if len(cells) == 0:
+        return att, cross
+    d = cx.dim
+    rows, valid, N, O = _padded_faces(cx)
+    N, O, valid = N[cells], O[cells], valid[cells]
+    e = plan.exit_face[cells]
+    m = np.arange(len(cells))
+    ne, oe = N[m, e], O[m, e]
+    A = geo.nodes[anchor[cells]]
+    xbar = cx.centroids[cells]
+    fc = cx.face_centroids[cx.face_start[cells] + e]
+    # where the segment from the centroid to the anchor meets the exit face's hyperplane
+    dv = A - xbar
+    den = np.einsum("md,md->m", ne, dv)
+    num = oe - np.einsum("md,md->m", ne, xbar)
+    ok = den > 1e-12 * np.maximum(np.linalg.norm(dv, axis=1), 1e-300)
+    y = np.where(ok[:, None], xbar + np.where(ok, num / np.where(ok, den, 1.0), 0.0)[:, None] * dv, fc)
+    if d == 2:
+        r = cx.face_start[cells] + e
+        y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
+        ed = y1 - y0
+        L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
+        t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, clearance, 1.0 - clearance)
+        q = y0 + t[:, None] * ed
+        length = np.sqrt(L2)
+    else:  # keep y if it is on the face, pulled towards the face centroid
+        diam = np.array([float(np.ptp(cx.vertices[c], axis=0).max()) for c in cells])
+        on_face = np.max(np.einsum("mfd,md->mf", N, y) - O, axis=1) <= 1e-9 * diam
+        q = np.where(on_face[:, None], fc + (1.0 - 2.0 * clearance) * (y - fc), fc)
+        length = diam
+    # from q towards the anchor, as far as the other faces' half-spaces allow
+    dv = A - q
+    slack = O - np.einsum("mfd,md->mf", N, q)
+    other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
+    keep = np.minimum(0.5 * slack, clearance * length[:, None])
+    rate = np.einsum("mfd,md->mf", N, dv)
+    step = np.where(other & (rate > 0), (slack - keep) / np.where(rate > 0, rate, 1.0), np.inf)
+    t = np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)
+    t = np.where(np.einsum("md,md->m", ne, dv) >= 0, t, 0.0)  # never back inside the exit face
+    p = q + t[:, None] * dv
+    # at least `clearance / 2` face lengths beyond the exit face where the other
+    # faces allow: trajectories then cross the face before they near p, where
+    # unit(p - x) turns fast (and, with p at a corner, the regions of influence
+    # of two faces meet)
+    gap = 0.5 * clearance * length - (np.einsum("md,md->m", ne, p) - oe)
+    slack = O - np.einsum("mfd,md->mf", N, p)
+    rate = np.einsum("mfd,md->mf", N, ne)
+    room = np.where(other & (rate > 0), 0.5 * slack / np.where(rate > 0, rate, 1.0), np.inf)
+    push = np.clip(np.minimum(gap, np.min(room, axis=1, initial=np.inf)), 0.0, None)
+    p = p + push[:, None] * ne
+    # a hair beyond the exit face, so that rounding keeps p on its far side
+    hair = 1e-6 * length
+    p = p + np.maximum(oe + hair - np.einsum("md,md->m", ne, p), 0.0)[:, None] * ne
+    att[cells], cross[cells] = p, q
+    return att, cross
+
+
+def geodesic_face_vectors(cx: CellComplex, plan: Plan, attractor, crossing, *, margin: float = 0.05):
+    """Face vectors `(S, d)` of the `"geodesic"` face field (host side, vectorised):
+    on a crossed face from the exiting cell's crossing point to the entered
+    cell's attractor, elsewhere from the face centroid to the cell's attractor
+    (the goal in the goal cell), made admissible with `margin`."""
+    A, amask, v0, _, shared = slot_constraints(cx, plan)
+    slot = face_slots(cx, plan)[0]
+    S = len(v0)
+    pair = _slot_rows(slot, S)
+    r0 = pair[:, 0]
+    r1 = np.where(pair[:, 1] >= 0, pair[:, 1], r0)
+    c0, c1 = cx.face_cell[r0], cx.face_cell[r1]
+    exits0 = plan.exit_face[c0] == cx.face_local[r0]
+    out_c = np.where(exits0, c0, c1)  # the exiting cell of a shared slot
+    in_c = np.where(exits0, c1, c0)
+    att = np.asarray(attractor, dtype=np.float64).copy()
+    att[plan.goal_cell] = plan.goal
+    base = np.where(shared[:, None], crossing[out_c], cx.face_centroids[r0])
+    target = np.where(shared[:, None], att[in_c], att[c0])
+    desired = target - base
+    dead = ~plan.reachable[c0]
+    desired[dead] = v0[dead]
+    return admissible(_unit(desired), A, amask, v0, margin)
+
+
 def _constant_direction(normals, e):
     """Most exit-aligned u with n_f . u <= 0 (f != e), |u_i| <= 1; None if u . n_e ~ 0."""
     from scipy.optimize import linprog
@@ -220,7 +378,7 @@ def _constant_direction(normals, e):
 
 
 def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, exit_point=0.25,
-               depth=0.25, constant_distance=100.0, return_constant: bool = False):
+               depth=0.25, constant_distance=100.0, clearance=0.05, return_constant: bool = False):
     """Attractors `(C, d)` of a named cell-field family (host side); with
     `return_constant`, also the `(C,)` mask of cells given a constant cell field
     (their rows are its unit direction)."""
@@ -228,6 +386,9 @@ def attractors(cx: CellComplex, plan: Plan, family: str = "exit-centroid", *, ex
         raise ValueError(f"cell_field must be one of {CELL_FIELDS} or a (C, d) array, got {family!r}")
     att = default_attractors(cx, plan)
     constant = np.zeros(cx.n_cells, bool)
+    if family == "geodesic":
+        att = geodesic_attractors(cx, plan, clearance=clearance)[0]
+        return (att, constant) if return_constant else att
     if family == "exit-centroid":
         return (att, constant) if return_constant else att
     if not 0 <= exit_point <= 1:
@@ -263,7 +424,7 @@ def _user_array(value, like, name: str, meaning: str) -> np.ndarray:
     return arr
 
 
-def apply_families(field, face_field="normal", cell_field="exit-centroid", field_options=None):
+def apply_families(field, face_field="geodesic", cell_field="geodesic", field_options=None):
     """Replace a packed field's parameters by the named families (or user arrays)
     and record the choice in `field.info.options` (host side). Certifying the
     result (`strict=True` of `build_field`) is the caller's business."""
@@ -278,8 +439,13 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     params = field.params
     dtype = field.dtype
     fv = att = None
+    geo_att = None
+    if any(isinstance(f, str) and f == "geodesic" for f in (face_field, cell_field)):
+        geo_att = geodesic_attractors(cx, plan, clearance=opts["clearance"])
     if isinstance(face_field, str):
-        if face_field != "normal":
+        if face_field == "geodesic":
+            fv = geodesic_face_vectors(cx, plan, *geo_att, margin=opts["geodesic_margin"])
+        elif face_field != "normal":
             fv = face_vectors(cx, plan, face_field, margin=opts["margin"])
     else:
         fv = _user_array(face_field, params.face_vectors, "face_field", "one row per face slot")
@@ -287,7 +453,9 @@ def apply_families(field, face_field="normal", cell_field="exit-centroid", field
     kind = np.asarray(geom.cell_kind)
     kind = np.where(kind == CELL_CONSTANT, CELL_INTERMEDIATE, kind)  # families re-decide it
     if isinstance(cell_field, str):
-        if cell_field != "exit-centroid":
+        if cell_field == "geodesic":
+            att = geo_att[0]
+        elif cell_field != "exit-centroid":
             att, const = attractors(cx, plan, cell_field, exit_point=opts["exit_point"],
                                     depth=opts["depth"], return_constant=True)
             kind = np.where(const, CELL_CONSTANT, kind)

@@ -63,7 +63,8 @@ from scipy.sparse import csgraph
 from .._errors import GoalError
 from .complex import CellComplex
 
-__all__ = ["Geodesic", "geodesic", "geodesic_distance", "GEODESIC_METHODS"]
+__all__ = ["Geodesic", "geodesic", "geodesic_distance", "GEODESIC_METHODS", "cell_samples",
+           "path_exit_faces"]
 
 GEODESIC_METHODS = ("auto", "exact", "face-points")
 
@@ -737,5 +738,105 @@ def _face_points(cx: CellComplex, goal, g: int, refine: int) -> Geodesic:
         exact=False, method="face-points",
         seconds=dict(setup=t1 - t0, search=t2 - t1, total=t2 - t0),
         stats=dict(nodes=int(n_nodes), edges=int(len(rows)), refine=refine),
-        _start=start, _node=cn_node,
+        _start=start, _node=cn_node, _cache=dict(node_face=node_face, faces=(a, fa, b, fb)),
     )
+
+
+# -------------------------------------------------- what plans and fields read
+
+
+def cell_samples(cx: CellComplex):
+    """Area-weighted sample points of every cell (host side).
+
+    2-D: three points in each triangle of a fan from the cell's first vertex, at
+    barycentric (2/3, 1/6, 1/6) and its permutations, each weighing a third of
+    the triangle's area. Other dimensions: the centroid and the midpoints
+    between it and each vertex, equal weights. Returns `(points (M, d), cell
+    (M,), weight (M,))`.
+    """
+    if cx.dim == 2:
+        counts = np.diff(cx.vertex_start)
+        nt = counts - 2
+        cell = np.repeat(np.arange(cx.n_cells), nt)
+        i = np.arange(nt.sum()) - np.repeat(np.cumsum(nt) - nt, nt) + 1
+        v0 = cx.vertex[cx.vertex_start[cell]]
+        v1 = cx.vertex[cx.vertex_start[cell] + i]
+        v2 = cx.vertex[cx.vertex_start[cell] + i + 1]
+        area = 0.5 * np.abs(_cross(v1 - v0, v2 - v0))
+        bary = np.array([[4.0, 1.0, 1.0], [1.0, 4.0, 1.0], [1.0, 1.0, 4.0]]) / 6.0
+        pts = np.einsum("kj,tjd->tkd", bary, np.stack([v0, v1, v2], 1)).reshape(-1, 2)
+        return pts, np.repeat(cell, 3), np.repeat(area / 3.0, 3)
+    counts = np.diff(cx.vertex_start)
+    owner = np.repeat(np.arange(cx.n_cells), counts)
+    cen = cx.centroids
+    pts = np.concatenate([cen, 0.5 * (cx.vertex + cen[owner])])
+    cell = np.concatenate([np.arange(cx.n_cells), owner])
+    return pts, cell, np.ones(len(cell))
+
+
+def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
+    """`(M,)` the local face of its cell through which each point's shortest path
+    leaves the cell, -1 where it has none (no anchor, or the goal's cell).
+
+    2-D: the face the segment to the anchor crosses; where the anchor is a
+    corner of the cell, the face at that corner that the path turns towards
+    (the one whose outward normal best matches the direction from the anchor
+    to its parent). Face points: the face that holds the anchor.
+    """
+    cx = geo.complex
+    x = np.asarray(points, dtype=np.float64)
+    cells = np.asarray(cells, dtype=np.int64)
+    anchors = np.asarray(anchors, dtype=np.int64)
+    out = np.full(len(x), -1, dtype=np.int64)
+    ok = np.flatnonzero((anchors >= 0) & (cells >= 0) & (cells != geo.goal_cell))
+    if len(ok) == 0:
+        return out
+    if not geo.exact:
+        nf = geo._cache["node_face"][anchors[ok]]
+        a, fa, b, fb = geo._cache["faces"]
+        c = cells[ok]
+        good = nf >= 0
+        local = np.where(c == a[np.maximum(nf, 0)], fa[np.maximum(nf, 0)], fb[np.maximum(nf, 0)])
+        out[ok[good]] = local[good]
+        return out
+    c = cells[ok]
+    xa = x[ok]
+    A = geo.nodes[anchors[ok]]
+    par = geo.node_parent[anchors[ok]]
+    q = np.where((par >= 0)[:, None], geo.nodes[np.maximum(par, 0)] - A, 0.0)
+    cnt = cx.face_counts[c]
+    gs = np.cumsum(cnt) - cnt
+    ii = np.repeat(np.arange(len(c)), cnt)
+    fr = np.repeat(cx.face_start[c] - gs, cnt) + np.arange(ii.size)
+    n, o = cx.face_normal[fr], cx.face_offset[fr]
+    dirv = A[ii] - xa[ii]
+    den = np.einsum("ij,ij->i", n, dirv)
+    num = o - np.einsum("ij,ij->i", n, xa[ii])
+    t = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.inf)
+    interior = cx.face_neighbor[fr] >= 0
+    scale = float(np.ptp(cx.vertex, axis=0).max()) or 1.0
+    # the crossing: smallest t; on a tie (through a vertex) an interior face, then
+    # the face the segment meets most squarely
+    key = np.where(np.isfinite(t), t, np.inf)
+    tmin = np.minimum.reduceat(key, gs)
+    tie = key <= tmin[ii] + 1e-12
+    score = np.where(tie, interior * 2.0 + den / np.maximum(np.linalg.norm(dirv, axis=1), 1e-300), -np.inf)
+    smax = np.maximum.reduceat(score, gs)
+    pick = np.flatnonzero(tie & (score == smax[ii]))
+    pick = pick[np.r_[True, ii[pick][1:] != ii[pick][:-1]]]
+    face_cross = cx.face_local[fr[pick]]
+    res = np.full(len(c), -1, dtype=np.int64)
+    res[ii[pick]] = face_cross
+    # anchor on the cell's boundary (a corner): the face there the path turns to
+    at_corner = tmin >= 1.0 - 1e-9
+    on = np.abs(np.einsum("ij,ij->i", n, A[ii]) - o) <= 1e-9 * scale
+    turn = np.einsum("ij,ij->i", n, q[ii])
+    score2 = np.where(on & at_corner[ii], interior * 4.0 + turn / np.maximum(np.linalg.norm(q[ii], axis=1), 1e-300), -np.inf)
+    s2 = np.maximum.reduceat(score2, gs)
+    pick2 = np.flatnonzero(np.isfinite(score2) & (score2 == s2[ii]))
+    if len(pick2):
+        pick2 = pick2[np.r_[True, ii[pick2][1:] != ii[pick2][:-1]]]
+        res[ii[pick2]] = cx.face_local[fr[pick2]]
+    res[at_corner & ~np.isfinite(s2)] = -1
+    out[ok] = res
+    return out
