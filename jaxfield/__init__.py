@@ -40,6 +40,11 @@ from ._geometry.occupancy import (
     read_ros_map as read_ros_map,
 )
 from ._geometry.complex import CellComplex as CellComplex
+from ._geometry.geodesic import (
+    Geodesic as Geodesic,
+    geodesic as geodesic,
+    geodesic_distance as geodesic_distance,
+)
 from ._geometry.decompose.nd import (
     decompose_arrangement as decompose_arrangement,
     decompose_boxes as decompose_boxes,
