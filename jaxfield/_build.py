@@ -21,6 +21,7 @@ from ._field.params import apply_families
 from ._field.types import Field, float_dtype
 from ._geometry.complex import CellComplex
 from ._geometry.decompose import METHODS, decompose_polygons
+from ._geometry.decompose.routes import split_routes
 from ._geometry.env import Environment
 from ._geometry.goal_cell import place_goal
 from ._plan import make_plan
@@ -71,10 +72,11 @@ def build_field(
     plan: str = "auto",
     goal_radius: float | None = None,
     buckets_per_cell: float = 2.0,
-    face_field="geodesic",
-    cell_field="geodesic",
+    face_field="auto",
+    cell_field="auto",
     strict: bool = False,
     field_options: dict | None = None,
+    routes: bool | None = None,
 ) -> Field:
     """Build the smooth feedback field of section IV of the main paper.
 
@@ -94,8 +96,11 @@ def build_field(
     the goal) as far as Proposition 2 allows and the face fields follow the
     shortest paths, so the trajectories are close to the shortest paths.
 
-    Field families (section IV-D; see `jaxfield._field.params`): `face_field` is one of
-    "geodesic" (default), "normal" (perpendicular: the default before the
+    Field families (section IV-D; see `jaxfield._field.params`): "auto" (the
+    default) is "geodesic" in 2-D and "normal" / "exit-centroid" in other
+    dimensions (where the shortest-path distance is only approximated, at a
+    cost that grows fast with the dimension); `face_field` is one of
+    "geodesic", "normal" (perpendicular: the default before the
     geodesic plan), "toward-exit", "away-from-exit", "centroid", or an
     `(S, d)` array of face vectors (one per `face_slot` row); `cell_field` is one
     of "geodesic" (default), "exit-centroid" (the exit face's centroid: the
@@ -107,7 +112,13 @@ def build_field(
     from its ends), `exit_point` (0.25, position along the exit face), `depth`
     (0.25 cell diameters beyond the exit face), `constant_distance` (100 cell
     diameters). The paper's original construction is
-    `plan="dijkstra", face_field="normal", cell_field="exit-centroid"`. With `strict=True` the field is
+    `plan="dijkstra", face_field="normal", cell_field="exit-centroid"` (also the
+    fast choice for very large maps: no geodesic is computed).
+
+    `routes`: split the cells whose shortest paths leave by different faces
+    along the shortest-path map (`jaxfield._geometry.decompose.routes`) before
+    planning. Default (None): when the map is decomposed here (an
+    `Environment`, not a ready `CellComplex`) and the plan is "geodesic". With `strict=True` the field is
     certified (`jaxfield.certify`) and a field that breaks a condition raises
     `CertificationError` listing the violations.
     """
@@ -143,9 +154,19 @@ def build_field(
     else:
         cx = decompose(env, method, goal=goal)
         seconds["decompose"] = time.perf_counter() - t0
+    if plan == "auto":
+        plan = "geodesic" if cx.dim == 2 else "dijkstra"
+    if routes is None:
+        routes = env is not None and plan == "geodesic" and cx.dim == 2
+    geo = None
+    n_before = cx.n_cells
+    if routes:
+        t0 = time.perf_counter()
+        cx, geo = split_routes(cx, goal, return_geodesic=True)
+        seconds["routes"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
-        pl = make_plan(cx, goal, method=plan)
+        pl = make_plan(cx, goal, method=plan, geodesic=geo if plan == "geodesic" else None)
     except PlanError as e:
         raise GoalError(str(e)) from None
     seconds["plan"] = time.perf_counter() - t0
@@ -165,7 +186,14 @@ def build_field(
         build_seconds=seconds,
         grid=grid,
     )
+    t0 = time.perf_counter()
+    if isinstance(face_field, str) and face_field == "auto":
+        face_field = "geodesic" if cx.dim == 2 else "normal"
+    if isinstance(cell_field, str) and cell_field == "auto":
+        cell_field = "geodesic" if cx.dim == 2 else "exit-centroid"
     field = apply_families(field, face_field, cell_field, field_options)
+    field.info.build_seconds["families"] = time.perf_counter() - t0
+    field.info.options["routes"] = dict(split=bool(routes), cells_added=int(cx.n_cells - n_before))
     if placed is not None and placed.split:
         field.info.options.update(
             goal_base_complex=placed_base, goal_base_grid=base_grid,

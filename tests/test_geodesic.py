@@ -1,6 +1,8 @@
 """Geodesic distance (jaxfield._geometry.geodesic): exact in 2-D against a brute-force
 visibility graph, the face-points approximation in 3-D against a finer one."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import shapely
@@ -161,3 +163,101 @@ def test_face_points_3d_prism_world():
     assert np.median(rel) <= 0.15 and np.quantile(rel, 0.95) <= 0.22
     with pytest.raises(ValueError, match="2-D"):
         jf.geodesic(cx, goal, method="exact")
+
+
+# ------------------------------------------------------------------ the geodesic plan
+
+
+def _chain_ok(plan):
+    """Every reachable cell's successor chain ends at the goal cell, without a cycle."""
+    C = len(plan.successor)
+    for c in np.flatnonzero(plan.reachable):
+        seen, x = set(), int(c)
+        while x != plan.goal_cell:
+            if x in seen or x < 0 or len(seen) > C:
+                return False
+            seen.add(x)
+            x = int(plan.successor[x])
+    return True
+
+
+@pytest.mark.parametrize("kind,seed", CASES[::2])
+def test_geodesic_plan_is_a_tree(kind, seed):
+    env = random_map(seed, kind)
+    for method in ("convex", "triangles", "trapezoids"):
+        cx = jf.decompose(env, method)
+        plan = jf.make_plan(cx, env.goal)  # "auto" in 2-D: geodesic
+        assert plan.method == "geodesic" and plan.geodesic is not None
+        assert _chain_ok(plan), method
+        inter = plan.reachable & (np.arange(cx.n_cells) != plan.goal_cell)
+        assert np.all(plan.exit_face[inter] >= 0) and plan.exit_face[plan.goal_cell] == -1
+        # the exit face is the face shared with the successor
+        for c in np.flatnonzero(inter):
+            assert cx.neighbors[c][plan.exit_face[c]] == plan.successor[c]
+        # most of each cell's area takes its exit face
+        area = np.array([p.area for p in cx.polygons()])
+        assert np.sum(plan.exit_share * area) / area.sum() > 0.8
+
+
+def test_geodesic_plan_with_cycles_in_the_votes_is_repaired():
+    """Preferences that form a cycle are re-attached to the tree."""
+    from jaxfield._plan import _tree
+
+    env = u_trap()
+    cx = jf.decompose(env)
+    plan = jf.make_plan(cx, env.goal)
+    pref = plan.successor.copy()
+    # make two neighbours prefer each other
+    a, fa, b, fb = cx.interior_faces()
+    k = next(i for i in range(len(a)) if plan.goal_cell not in (a[i], b[i]))
+    pref[a[k]], pref[b[k]] = b[k], a[k]
+    votes = np.ones(len(cx.face_offset))
+    succ = _tree(cx, pref, votes, plan.goal_cell, plan.reachable)
+    fixed = dataclasses.replace(plan, successor=succ)
+    assert _chain_ok(fixed)
+
+
+def test_geodesic_field_certifies_and_is_short():
+    """The default field (geodesic plan, route splits, geodesic families) certifies on
+    random maps; on the U-trap its median trajectory is within 5 % of the shortest
+    path (the full table: experiments/path_quality.py)."""
+    for kind, seed in CASES[:3] + CASES[4:6]:
+        env = random_map(seed, kind)
+        field = jf.build_field(env)
+        assert field.info.options["face_field"] == "geodesic"
+        assert field.info.options["cell_field"] == "geodesic"
+        cert = jf.certify(field)
+        assert cert.ok, cert.summary()
+    env = u_trap()
+    field = jf.build_field(env, strict=True)
+    starts = sample_free(env, 32, 5)
+    r = jf.rollout(field, starts, dt=0.02, steps=2000)
+    assert np.asarray(r.reached).all()
+    length = []
+    for p in np.asarray(r.positions, np.float64):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        assert shapely.intersects_xy(env.free, p[:, 0], p[:, 1]).all()
+        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
+    shortest = jf.geodesic(env).distance(starts)
+    assert np.median(np.array(length) / shortest) <= 1.05
+
+
+def test_route_split_is_face_to_face_and_helps_the_u_trap():
+    from jaxfield._geometry.decompose.routes import split_routes
+
+    env = u_trap()
+    cx = jf.decompose(env)
+    split = split_routes(cx, env.goal)
+    assert split.n_cells > cx.n_cells
+    assert abs(sum(p.area for p in split.polygons()) - env.free.area) < 1e-9 * env.free.area
+    again = jf.CellComplex.from_polygons(list(split.vertices))  # checks T-junctions
+    assert again.n_cells == split.n_cells
+    plain = jf.make_plan(cx, env.goal)
+    better = jf.make_plan(split, env.goal)
+    area = lambda c: np.array([p.area for p in c.polygons()])  # noqa: E731
+    lost = lambda c, pl: float(np.sum((1 - pl.exit_share) * area(c)))  # noqa: E731
+    assert lost(split, better) < 0.5 * lost(cx, plain)
+    assert jf.certify(jf.build_field(split, env.goal)).ok
+    # the default build splits; routes=False does not
+    assert jf.build_field(env).n_cells == split.n_cells
+    assert jf.build_field(env, routes=False).n_cells == cx.n_cells

@@ -72,7 +72,7 @@ __all__ = ["FACE_FIELDS", "CELL_FIELDS", "DEFAULT_OPTIONS", "face_slots", "defau
 FACE_FIELDS = ("geodesic", "normal", "toward-exit", "away-from-exit", "centroid")
 CELL_FIELDS = ("geodesic", "exit-centroid", "exit-point", "beyond-exit", "constant")
 DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0,
-                       clearance=0.05, geodesic_margin=0.05)
+                       clearance=0.05, geodesic_margin=0.05, offset=0.002)
 
 
 def face_slots(cx: CellComplex, plan: Plan):
@@ -269,7 +269,7 @@ def _padded_faces(cx: CellComplex):
     return rows, valid, N, O
 
 
-def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05):
+def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05, offset: float = 0.002):
     """Attractors of the `"geodesic"` cell field and the points where each cell's
     shortest paths cross its exit face (host side, vectorised; see the module
     docstring). Returns `(attractor (C, d), crossing (C, d))`; cells without an
@@ -288,7 +288,11 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05)
     e = plan.exit_face[cells]
     m = np.arange(len(cells))
     ne, oe = N[m, e], O[m, e]
-    A = geo.nodes[anchor[cells]]
+    # aim `offset` map diameters off each corner, into the free space along the
+    # bisector of its free angle: the trajectories round the corner with room
+    # to spare (chords between saved states do not cut it)
+    scale = float(np.linalg.norm(np.ptp(cx.vertex, axis=0)))
+    A = geo.nodes[anchor[cells]] + offset * scale * geo.node_bisector[anchor[cells]]
     xbar = cx.centroids[cells]
     fc = cx.face_centroids[cx.face_start[cells] + e]
     # where the segment from the centroid to the anchor meets the exit face's hyperplane
@@ -302,7 +306,8 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05)
         y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
         ed = y1 - y0
         L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
-        t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, clearance, 1.0 - clearance)
+        lo = np.minimum(0.45, np.maximum(clearance, offset * scale / np.sqrt(L2)))
+        t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, lo, 1.0 - lo)
         q = y0 + t[:, None] * ed
         length = np.sqrt(L2)
     else:  # keep y if it is on the face, pulled towards the face centroid
@@ -314,7 +319,7 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05)
     dv = A - q
     slack = O - np.einsum("mfd,md->mf", N, q)
     other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
-    keep = np.minimum(0.5 * slack, clearance * length[:, None])
+    keep = np.minimum(0.5 * slack, np.maximum(clearance * length, offset * scale)[:, None])
     rate = np.einsum("mfd,md->mf", N, dv)
     step = np.where(other & (rate > 0), (slack - keep) / np.where(rate > 0, rate, 1.0), np.inf)
     t = np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)
@@ -456,7 +461,7 @@ def apply_families(field, face_field="geodesic", cell_field="geodesic", field_op
     fv = att = None
     geo_att = None
     if any(isinstance(f, str) and f == "geodesic" for f in (face_field, cell_field)):
-        geo_att = geodesic_attractors(cx, plan, clearance=opts["clearance"])
+        geo_att = geodesic_attractors(cx, plan, clearance=opts["clearance"], offset=opts["offset"])
     if isinstance(face_field, str):
         if face_field == "geodesic":
             fv = geodesic_face_vectors(cx, plan, *geo_att, margin=opts["geodesic_margin"])

@@ -124,6 +124,13 @@ class Geodesic:
     def dim(self) -> int:
         return int(self.complex.dim)
 
+    @property
+    def node_bisector(self) -> np.ndarray:
+        """`(R, d)` unit direction into the free space halving each bend's free
+        angle (2-D exact method; zero for the goal and for face points)."""
+        b = self._cache.get("bisector")
+        return np.zeros_like(self.nodes) if b is None else b
+
     # ---------------------------------------------------------------- location
     def locate(self, points) -> np.ndarray:
         """`(N,)` a cell containing each point (closed cells), -1 outside (host side)."""
@@ -658,6 +665,7 @@ def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
                      total=t_end - t_start),
         stats=dict(nodes=int(n_nodes), entries=int(len(root_e)), sweep=sweep, **counters),
         _start=start, _node=root_e, _R=R_e, _L=L_e,
+        _cache=dict(bisector=_rot(e1, 0.5 * beta) * (np.arange(n_nodes) > 0)[:, None]),
     )
 
 

@@ -2,9 +2,11 @@
 
 Rank decisions. The values at q of the Hall-basis brackets of length <= s are stacked
 into a matrix V_s and its singular values are computed in float64. A singular value
-counts when it exceeds `tol = rtol * sigma_max(V_L)` (default `rtol = 1e-8`), where
-V_L holds every bracket computed: the tolerance follows the scale of the brackets
-themselves. Every result records how close each decision was: the smallest singular
+counts when it exceeds `tol_s = rtol * sigma_max(V_s)` (default `rtol = 1e-8`): the
+tolerance of each length follows the scale of the brackets of that length and below.
+(One tolerance from the longest brackets computed dropped V_1(q) for polynomial fields
+of degree 2, whose long brackets grow like factorials; and with it the dimension at
+length s depended on how far the flag was computed.) Every result records how close each decision was: the smallest singular
 value kept and the largest dropped, for each s (see [`Flag`][]). For the models of the
 text the gap is 1e-1 .. 1 kept against <= 1e-11 dropped (car with 4 trailers at
 length 13).
@@ -64,7 +66,8 @@ class Flag:
             the dimension grew).
         full: whether L^s(q) = R^n for some s <= max_length (Chow's condition at q).
         max_length: the longest bracket computed.
-        tol: the singular-value threshold used.
+        tol: the singular-value threshold of the longest length in `growth` (each
+            length s uses `rtol * sigma_max(V_s)`; the largest of them).
         kept_min: for each s, the smallest singular value of V_s counted (the margin
             of the decision "rank >= dim L^s").
         dropped_max: for each s, the largest singular value of V_s not counted
@@ -94,17 +97,18 @@ class Flag:
 
 def _dims_from_values(V, lens, L, rtol):
     """V (B, N, n) bracket values, lens (N,). Returns dims (B, L), kept_min, dropped_max
-    (B, L), tol (B,)."""
+    (B, L), tol (B, L)."""
     Bn = V.shape[0]
-    smax = np.linalg.norm(V, ord=2, axis=(1, 2)) if V.shape[1] else np.zeros(Bn)
-    tol = rtol * np.maximum(smax, np.finfo(float).tiny)
     dims = np.zeros((Bn, L), dtype=int)
     kmin = np.full((Bn, L), np.inf)
     dmax = np.zeros((Bn, L))
+    tol = np.zeros((Bn, L))
     for s in range(1, L + 1):
         sel = lens <= s
         sv = np.linalg.svd(V[:, sel], compute_uv=False)  # (B, min(Ns, n))
-        keep = sv > tol[:, None]
+        smax = sv.max(axis=1, initial=0.0)  # sigma_max(V_s): the scale of this length
+        tol[:, s - 1] = rtol * np.maximum(smax, np.finfo(float).tiny)
+        keep = sv > tol[:, s - 1, None]
         dims[:, s - 1] = keep.sum(axis=1)
         kmin[:, s - 1] = np.where(keep, sv, np.inf).min(axis=1)
         dmax[:, s - 1] = np.where(keep, 0.0, sv).max(axis=1, initial=0.0)
@@ -158,7 +162,7 @@ def _select_basis(tb, m, n, growth, tol):
             res = vals - (vals @ Q) @ Q.T
             norms = np.linalg.norm(res, axis=1)
             k = int(np.argmax(norms))
-            if norms[k] <= tol:
+            if norms[k] <= tol[s - 1]:
                 break
             chosen.append(cands[k])
             Q = np.concatenate([Q, (res[k] / norms[k])[:, None]], axis=1)
@@ -201,9 +205,9 @@ def flag(sys: ControlSystem, q, max_length: int | None = None,
         inc = np.flatnonzero(np.diff(np.concatenate([[0], dims])) > 0)
         r = int(inc[-1]) + 1 if len(inc) else 1
     growth = tuple(int(d) for d in dims[:r])
-    basis = _select_basis(tb, sys.m, n, growth, float(tol[0]))
+    basis = _select_basis(tb, sys.m, n, growth, tol[0])
     w = tuple(int(np.argmax(np.asarray(growth) >= i)) + 1 for i in range(1, growth[-1] + 1))
-    return Flag(growth=growth, full=full, max_length=L, tol=float(tol[0]),
+    return Flag(growth=growth, full=full, max_length=L, tol=float(tol[0, r - 1]),
                 kept_min=tuple(float(x) for x in kmin[:r]),
                 dropped_max=tuple(float(x) for x in dmax[:r]), basis=basis, weights=w)
 

@@ -41,10 +41,13 @@ def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _shares(cx: CellComplex, geo, goal_cell: int):
-    """Each cell's majority exit face (local index) and its area share."""
+def _shares(cx: CellComplex, geo, goal_cell: int, excess: float):
+    """Each cell's majority exit face (local index) and whether to split it: the
+    area of the cell whose shortest paths leave by another face, weighted by
+    how much longer they become when forced through the majority face (the best
+    of 9 points on it), exceeds `excess` of the cell's mean distance."""
     pts, cell, w = cell_samples(cx)
-    _, anc = geo.query(pts, cell)
+    dist, anc = geo.query(pts, cell)
     face = path_exit_faces(geo, pts, cell, anc)
     rows = cx.face_start[cell] + np.maximum(face, 0)
     good = face >= 0
@@ -57,7 +60,27 @@ def _shares(cx: CellComplex, geo, goal_cell: int):
     hit = np.flatnonzero(is_best)[::-1]
     major[cx.face_cell[hit]] = cx.face_local[hit]
     share[goal_cell] = 1.0
-    return major, share
+    cand = np.flatnonzero((share < 1.0 - 1e-9) & (major >= 0))
+    split = np.zeros(cx.n_cells, bool)
+    if len(cand) == 0:
+        return major, split
+    # the majority face of each candidate, 9 points on it, their distances
+    r = cx.face_start[cand] + major[cand]
+    a, b = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
+    t = np.linspace(0.02, 0.98, 9)
+    fy = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]  # (K, 9, 2)
+    fy_in = fy + 1e-6 * (cx.centroids[cand][:, None, :] - fy)
+    dy = geo.query(fy_in.reshape(-1, 2), np.repeat(cand, 9))[0].reshape(-1, 9)
+    pos = np.full(cx.n_cells, -1)
+    pos[cand] = np.arange(len(cand))
+    sel = np.flatnonzero((pos[cell] >= 0) & (face != major[cell]) & (face >= 0) & np.isfinite(dist))
+    k = pos[cell[sel]]
+    forced = np.min(np.linalg.norm(pts[sel, None, :] - fy[k], axis=2) + dy[k], axis=1)
+    extra = np.bincount(cell[sel], w[sel] * np.maximum(forced - dist[sel], 0.0), minlength=cx.n_cells)
+    mean_d = np.bincount(cell, w * np.where(np.isfinite(dist), dist, 0.0), minlength=cx.n_cells)
+    split = extra > excess * np.maximum(mean_d, 1e-300)
+    split[goal_cell] = False
+    return major, split
 
 
 def _boundary_point(V, u):
@@ -122,9 +145,13 @@ def _chords(cx: CellComplex, geo, cells, major, samples_per_edge: int):
     b = np.concatenate([J[:, 2], J[:, 3]])  # a: majority side, b: minority side
     cc = np.concatenate([cellj, cellj])
     maj = np.concatenate([J[:, 5], J[:, 5]]).astype(np.int64)
-    for _ in range(24):
+    vs, cnt = cx.vertex_start[cc], np.diff(cx.vertex_start)[cc]
+    for _ in range(16):
         mid = 0.5 * (a + b)
-        x = np.stack([_boundary_point(cx.vertices[c], np.array([t]))[0] for c, t in zip(cc, mid)])
+        k = np.floor(mid).astype(np.int64) % cnt
+        t = (mid - np.floor(mid))[:, None]
+        p0, p1 = cx.vertex[vs + k], cx.vertex[vs + (k + 1) % cnt]
+        x = p0 + t * (p1 - p0)
         x = x + 1e-6 * (cx.centroids[cc] - x)
         _, an = geo.query(x, cc)
         lab = path_exit_faces(geo, x, cc, an)
@@ -302,28 +329,31 @@ def _clearance(v, g):
     return float(np.min(_cross(e, g - v) / np.linalg.norm(e, axis=1)))
 
 
-def split_routes(cx: CellComplex, goal, *, rounds: int = 2, share: float = 0.9, snap: float = 0.1,
-                 samples_per_edge: int = 8, min_area: float = 1e-4, method: str | None = None):
+def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01, snap: float = 0.1,
+                 samples_per_edge: int = 8, min_area: float = 1e-4, method: str | None = None,
+                 return_geodesic: bool = False):
     """A 2-D complex whose cells are split where their shortest paths part ways
     (host side; see the module docstring).
 
-    `share`: a cell is split when less than this share of its area takes its
-    majority exit face. `snap`: chord ends within this fraction of an edge's
+    `excess`: a cell is split when the part of it whose shortest paths leave by
+    another face than the majority would, forced through the majority face, add
+    more than this fraction of the cell's (area-weighted) mean distance to the goal. `snap`: chord ends within this fraction of an edge's
     length from a vertex are moved onto it. `min_area`: no piece smaller than
     this fraction of the map's bounding-box area. Returns a new `CellComplex`
-    (the input when nothing is split).
+    (the input when nothing is split); with `return_geodesic`, also the
+    `Geodesic` of the returned complex when the last round computed it (else None).
     """
     if cx.dim != 2:
         raise ValueError(f"split_routes needs a 2-D complex, this one is {cx.dim}-D")
     goal = np.asarray(goal, np.float64).reshape(2)
     lo, hi = cx.bounds
     area_floor = min_area * float(np.prod(hi - lo))
-    method = method or f"{cx.method}+routes"
-    cur = cx
+    method = method or cx.method
+    cur, geo = cx, None
     for _ in range(rounds):
         geo = geodesic(cur, goal)
-        major, sh = _shares(cur, geo, geo.goal_cell)
-        todo = np.flatnonzero(sh < share)
+        major, need = _shares(cur, geo, geo.goal_cell, excess)
+        todo = np.flatnonzero(need)
         if len(todo) == 0:
             break
         chords = _chords(cur, geo, todo, major, samples_per_edge)
@@ -351,5 +381,5 @@ def split_routes(cx: CellComplex, goal, *, rounds: int = 2, share: float = 0.9, 
             done += 1
         if not done:
             break
-        cur = CellComplex.from_polygons(cells.cells, method=method)
-    return cur
+        cur, geo = CellComplex.from_polygons(cells.cells, method=method), None
+    return (cur, geo) if return_geodesic else cur
