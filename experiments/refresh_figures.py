@@ -419,18 +419,6 @@ def _peers_compile_span(A):
                 lambda x: f"{x:.1f}") + " s"
 
 
-@figure("scale-chords", PEERS)
-def _scale_chords(A):
-    d = A(PEERS)
-    j = d["maps"]["clutter400"]["jaxfield"]
-    k = round(j["collision_rate"] * d["queries"])
-    if k == 0:
-        return (f"none of the {d['queries']} rollouts at `dt = 0.02` in "
-                f"`experiments/peers.json` has a chord outside the free space")
-    return (f"{k} of {d['queries']} rollouts at `dt = 0.02` in `experiments/peers.json` "
-            f"{'has' if k == 1 else 'have'} a chord outside the free space")
-
-
 # ------------------------------------------------------------- with_faces, decompositions
 
 WF = "docs/img/bench_with_faces.json"

@@ -210,7 +210,7 @@ def parameterize(field: Field, *, depth: float = 2.0, margin: float = 0.05,
     center = np.zeros((C, d))
     scale = np.ones(C)
     free = np.zeros(C, bool)
-    kind = np.asarray(field.geometry.cell_kind)
+    kind = np.asarray(field.geometry.cell_kind)[:C]  # the real cells (rows are padded)
     for c in np.flatnonzero((plan.exit_face >= 0) & (kind == CELL_INTERMEDIATE)):
         e = int(plan.exit_face[c])
         n, o = np.asarray(cx.normals[c], np.float64), np.asarray(cx.offsets[c], np.float64)

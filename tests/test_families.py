@@ -45,12 +45,15 @@ def test_every_combination_reaches_goal_fast():
 
 def test_families_differ_and_keep_their_character():
     env = ALL_MAPS["rooms"]()
-    normal = jf.build_field(env)
+    normal = jf.build_field(env, face_field="normal")
     fv0 = np.asarray(normal.params.face_vectors)
-    for ff in ("toward-exit", "away-from-exit", "centroid"):
+    geom = normal.geometry
+    S = int(np.asarray(geom.face_slot)[np.asarray(geom.face_mask)].max()) + 1  # real slots
+    assert np.all(fv0[S:] == 0)  # rows past the real slots are bucket padding
+    for ff in ("toward-exit", "away-from-exit", "centroid", "geodesic"):
         fv = np.asarray(jf.build_field(env, face_field=ff).params.face_vectors)
         assert fv.shape == fv0.shape and np.abs(fv - fv0).max() > 0.1, ff
-        assert np.allclose(np.linalg.norm(fv, axis=1), 1, atol=1e-5)
+        assert np.allclose(np.linalg.norm(fv[:S], axis=1), 1, atol=1e-5)
     # toward-exit gives shorter paths than away-from-exit (the paper's observation)
     starts = sample_free(env, 24, seed=3)
     L = {}

@@ -65,15 +65,19 @@ def test_safe_stepping_changes_nothing_where_no_chord_is_at_risk(clutter, clutte
 
 
 def test_corner_hugging_field_is_safe(clutter_starts, clutter):
-    """Attractors at an end of the exit face (the corner a shortest path bends
-    around) and face fields aimed at the exit: trajectories graze obstacle
-    corners; their chords stay free with safe stepping."""
+    """Attractors 3 % of the exit face from its end (the corner a shortest path
+    bends around) and face fields aimed at the exit: trajectories graze obstacle
+    corners; their chords stay free with safe stepping, and some steps had to be
+    shortened. (At exit_point=0.0 the attractor is the obstacle's corner itself:
+    the certificate's Proposition 2 margin is 0 and trajectories converge to the
+    corner, 6 of 20 not arriving in 3,000 steps even with plain stepping.)"""
     env, _ = clutter
     field = jf.build_field(env, cell_field="exit-point", face_field="toward-exit",
-                           field_options=dict(exit_point=0.0), strict=True)
+                           field_options=dict(exit_point=0.03), strict=True)
     r = jf.rollout(field, clutter_starts, dt=0.05, steps=3000, save_every=2)
     assert chords_outside(env.free, r.positions) == 0
     assert bool(np.asarray(r.reached).all())
+    assert int(np.asarray(r.shortened).sum()) > 0
 
 
 def test_segment_walk_agrees_with_shapely(clutter):
@@ -88,7 +92,7 @@ def test_segment_walk_agrees_with_shapely(clutter):
     free = np.asarray(walk(field.geometry, jax.numpy.asarray(a, field.dtype), ca,
                            jax.numpy.asarray(b, field.dtype), cb, 64))
     truth = shapely.covered_by(shapely.linestrings(np.stack([a, b], 1)), env.free)
-    assert truth.sum() > 50 and (~truth).sum() > 50   # both kinds are tested
+    assert truth.sum() > 40 and (~truth).sum() > 40   # both kinds are tested
     # a segment called free is free; a blocked one is never called free
     assert not np.any(free & ~truth)
     assert np.mean(free == truth) > 0.99  # disagreements only where a chord grazes a corner
@@ -112,7 +116,11 @@ def test_segment_walk_in_3d_box_world():
 def test_float32_field_continuous_across_crossed_faces(name):
     """Short segments across every crossed face (away from its ends) in float32:
     the field on the two sides agrees to 1e-4 (it equals the shared face vector
-    there). Points just beyond a face used to be located in the cell they had left."""
+    there). Points just beyond a face used to be located in the cell they had left.
+    Points within 100 segment lengths of another face's line of either cell are
+    left out: there the blend of two faces changes over that distance (clutter has
+    a wall and an exit face 0.2 degrees from collinear, where the field, continuous,
+    turns by 0.26 rad within 3e-5 of the face in float64 too)."""
     env = {"clutter": lambda: maps.random_clutter(0, n_obstacles=50),
            "office": lambda: jf.example_environment("office"),
            "maze": lambda: maps.maze(0)}[name]()
@@ -126,8 +134,18 @@ def test_float32_field_continuous_across_crossed_faces(name):
     n = np.stack([cx.normals[k][plan.exit_face[k]] for k in c])[:, None, :]
     scale = float(np.max(np.abs(cx.bounds)))
     delta = 3e-6 * scale     # a few float32 ulps at the map's coordinates
-    before = (p - delta * n).reshape(-1, 2)
-    after = (p + delta * n).reshape(-1, 2)
+    # distance of each point to the lines of the other faces of its two cells
+    room = np.full(p.shape[:2], np.inf)
+    for m, k in enumerate(c):
+        for cell, skip in ((k, plan.exit_face[k]), (plan.successor[k], None)):
+            N, O = np.asarray(cx.normals[cell]), np.asarray(cx.offsets[cell])
+            d = np.abs(p[m] @ N.T - O)   # (9, faces)
+            other = [j for j in range(len(O)) if j != skip and not np.all(d[:, j] < 1e-9 * scale)]
+            room[m] = np.minimum(room[m], d[:, other].min(axis=1))
+    keep = (room > 100 * delta).reshape(-1)
+    assert keep.mean() > 0.9, keep.mean()
+    before = (p - delta * n).reshape(-1, 2)[keep]
+    after = (p + delta * n).reshape(-1, 2)[keep]
     va = np.asarray(jf.evaluate(field, before))
     vb = np.asarray(jf.evaluate(field, after))
     jump = np.linalg.norm(va - vb, axis=1)

@@ -122,14 +122,19 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
     segment leaves the free space. Exact in any dimension (a segment between two
     points of one convex cell stays in it); a segment through more than
     `max_cells` cells, or with an endpoint outside the free space, counts as not
-    free. Where the segment passes exactly through a vertex the face of the
-    lowest index among the tied ones is taken (conservative at the free space's
-    corners)."""
+    free. The free space's boundary faces (no cell across) count as `locate_tol / 8`
+    (8 ulps of the map's coordinates) inside, so that what is called free stays in
+    the exact free space after rounding. Where the segment passes exactly through
+    a vertex the face of the lowest index among the tied ones is taken
+    (conservative at the free space's corners)."""
     # a cell id carries no gradient; nor does this yes/no answer
     a, b = jax.lax.stop_gradient(a), jax.lax.stop_gradient(b)
     ok_ends = (ca >= 0) & (cb >= 0) & jnp.all(jnp.isfinite(a)) & jnp.all(jnp.isfinite(b))
     u = jnp.where(ok_ends, b - a, 0.0)
     big = jnp.asarray(jnp.inf, a.dtype)
+    # the free space's boundary faces count as `margin` inside: a point the device
+    # holds (rounded to its dtype) then lies in the exact free space too
+    margin = geom.locate_tol / 8
 
     def cond(state):
         cur, k, done, _ = state
@@ -139,15 +144,18 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
         cur, k, _, _ = state
         safe = jnp.maximum(cur, 0)
         n, o, m = geom.normals[safe], geom.offsets[safe], geom.face_mask[safe]
+        wall = geom.neighbor[safe] < 0
         du = n @ u
         room = o - n @ a
         out = m & (du > 0)
-        t = jnp.where(out, room / jnp.where(out, du, 1.0), big)
-        j = jnp.argmin(t)
-        ends_here = (cur == cb) | (t[j] >= 1)
+        t = jnp.where(out, jnp.where(wall, room - margin, room) / jnp.where(out, du, 1.0), big)
+        t_wall = jnp.min(jnp.where(wall, t, big))
+        t_door = jnp.where(wall, big, t)
+        j = jnp.argmin(t_door)
+        last = (cur == cb) | (t_door[j] >= 1)   # the segment ends in this cell
+        blocked = t_wall < jnp.where(last, 1.0, t_door[j])
         nxt = geom.neighbor[safe, j]
-        blocked = ~ends_here & (nxt < 0)
-        return jnp.where(ends_here | blocked, cur, nxt), k + 1, ends_here | blocked, ends_here
+        return jnp.where(last | blocked, cur, nxt), k + 1, last | blocked, last & ~blocked
 
     init = (jnp.where(ok_ends, ca, -1).astype(jnp.int32), jnp.int32(0), ~ok_ends, jnp.bool_(False))
     _, _, _, free = jax.lax.while_loop(cond, body, init)
