@@ -56,7 +56,7 @@ def _goal_on_complex(cx: CellComplex, goal, face_field, cell_field):
     if cx.dim != 2:
         return cx, None
     placed = place_goal(cx, goal)
-    if placed.split and not (isinstance(face_field, str) and isinstance(cell_field, str)):
+    if placed.split and not all(f is None or isinstance(f, str) for f in (face_field, cell_field)):
         raise GoalError(
             f"the goal {np.asarray(goal).tolist()} lies on or near a face of the given complex, so "
             "a goal cell is cut and the cells change; per-cell arrays for face_field / cell_field "
@@ -69,11 +69,11 @@ def build_field(
     goal=None,
     *,
     method: str = "convex",
-    plan: str = "auto",
+    plan: str = "dijkstra",
     goal_radius: float | None = None,
     buckets_per_cell: float = 2.0,
-    face_field="auto",
-    cell_field="auto",
+    face_field=None,
+    cell_field=None,
     strict: bool = False,
     field_options: dict | None = None,
     routes: bool | None = None,
@@ -87,33 +87,32 @@ def build_field(
     on or near a face, only the cells around it are re-decomposed to cut a goal
     cell out (see `with_goal`), and the given complex is kept in
     `field.info.options["goal_base_complex"]`.
-    `plan`: "auto" (default: "geodesic" in 2-D, where the exact shortest-path
-    distance exists, "dijkstra" otherwise), "geodesic" (each cell exits where
-    its shortest paths to the goal leave it), "dijkstra" (face-midpoint
-    distances) or "bfs". Cells not connected to the goal are unreachable (NaN
-    field); `field.info.plan.n_unreachable` counts them. By default the cell
-    fields aim at each cell's anchor (the next bend of its shortest paths, or
-    the goal) as far as Proposition 2 allows and the face fields follow the
-    shortest paths, so the trajectories are close to the shortest paths.
+    `plan`: "dijkstra" (default: face-midpoint distances, the paper's), "geodesic"
+    (2-D: each cell exits where its shortest paths to the goal leave it, from the
+    exact geodesic distance; in n-D from its face-points approximation), "auto"
+    ("geodesic" in 2-D, "dijkstra" otherwise) or "bfs". Cells not connected to the
+    goal are unreachable (NaN field); `field.info.plan.n_unreachable` counts them.
 
-    Field families (section IV-D; see `jaxfield._field.params`): "auto" (the
-    default) is "geodesic" in 2-D and "normal" / "exit-centroid" in other
-    dimensions (where the shortest-path distance is only approximated, at a
-    cost that grows fast with the dimension); `face_field` is one of
-    "geodesic", "normal" (perpendicular: the default before the
-    geodesic plan), "toward-exit", "away-from-exit", "centroid", or an
+    Field families (section IV-D; see `jaxfield._field.params`). By default (None)
+    they follow the plan: with a geodesic plan `"geodesic"` (cell fields aim at
+    each cell's anchor, the next bend of its shortest paths, as far as Proposition
+    2 allows, face fields follow the shortest paths: trajectories within a few per
+    cent of the shortest path, `experiments/path_quality.py`), otherwise the paper's
+    `"normal"` / `"exit-centroid"`. `face_field` is one of "geodesic", "normal"
+    (perpendicular), "toward-exit", "away-from-exit", "centroid", or an
     `(S, d)` array of face vectors (one per `face_slot` row); `cell_field` is one
-    of "geodesic" (default), "exit-centroid" (the exit face's centroid: the
-    earlier default), "exit-point", "beyond-exit", "constant", or a `(C, d)`
-    array of attractors. `field_options` tunes them: `margin` (0.2, the cosine
+    of "geodesic", "exit-centroid" (the exit face's centroid), "exit-point",
+    "beyond-exit", "constant", or a `(C, d)` array of attractors; "auto" is
+    "geodesic" in 2-D. `field_options` tunes them: `margin` (0.2, the cosine
     margin the projected "toward-exit"/"away-from-exit"/"centroid" face fields
     keep), `geodesic_margin` (0.05, the same for "geodesic"), `clearance` (0.05:
     the geodesic crossing points stay this fraction of the exit face's length
-    from its ends), `exit_point` (0.25, position along the exit face), `depth`
-    (0.25 cell diameters beyond the exit face), `constant_distance` (100 cell
-    diameters). The paper's original construction is
-    `plan="dijkstra", face_field="normal", cell_field="exit-centroid"` (also the
-    fast choice for very large maps: no geodesic is computed).
+    from its ends), `offset` (0.002 map diameters: how far off a corner the
+    geodesic attractors aim), `exit_point` (0.25, position along the exit face),
+    `depth` (0.25 cell diameters beyond the exit face), `constant_distance` (100
+    cell diameters). The near-shortest field is `build_field(env, plan="geodesic")`.
+    It is not yet the default: with safe stepping, 1-2 of 100 starts stall at a
+    corner on some maps (spiral with trapezoids; see issue 15's note).
 
     `routes`: split the cells whose shortest paths leave by different faces
     along the shortest-path map (`jaxfield._geometry.decompose.routes`) before
@@ -187,6 +186,11 @@ def build_field(
         grid=grid,
     )
     t0 = time.perf_counter()
+    geodesic = pl.method == "geodesic"
+    if face_field is None:
+        face_field = "geodesic" if geodesic else "normal"
+    if cell_field is None:
+        cell_field = "geodesic" if geodesic else "exit-centroid"
     if isinstance(face_field, str) and face_field == "auto":
         face_field = "geodesic" if cx.dim == 2 else "normal"
     if isinstance(cell_field, str) and cell_field == "auto":

@@ -218,18 +218,18 @@ def test_geodesic_plan_with_cycles_in_the_votes_is_repaired():
 
 
 def test_geodesic_field_certifies_and_is_short():
-    """The default field (geodesic plan, route splits, geodesic families) certifies on
+    """The geodesic field (geodesic plan, route splits, geodesic families) certifies on
     random maps; on the U-trap its median trajectory is within 5 % of the shortest
     path (the full table: experiments/path_quality.py)."""
     for kind, seed in CASES[:3] + CASES[4:6]:
         env = random_map(seed, kind)
-        field = jf.build_field(env)
+        field = jf.build_field(env, plan="geodesic")
         assert field.info.options["face_field"] == "geodesic"
         assert field.info.options["cell_field"] == "geodesic"
         cert = jf.certify(field)
         assert cert.ok, cert.summary()
     env = u_trap()
-    field = jf.build_field(env, strict=True)
+    field = jf.build_field(env, plan="geodesic", strict=True)
     starts = sample_free(env, 32, 5)
     r = jf.rollout(field, starts, dt=0.02, steps=2000)
     assert np.asarray(r.reached).all()
@@ -258,6 +258,7 @@ def test_route_split_is_face_to_face_and_helps_the_u_trap():
     lost = lambda c, pl: float(np.sum((1 - pl.exit_share) * area(c)))  # noqa: E731
     assert lost(split, better) < 0.5 * lost(cx, plain)
     assert jf.certify(jf.build_field(split, env.goal)).ok
-    # the default build splits; routes=False does not
-    assert jf.build_field(env).n_cells == split.n_cells
-    assert jf.build_field(env, routes=False).n_cells == cx.n_cells
+    # a geodesic build splits; routes=False does not, nor does the paper's plan
+    assert jf.build_field(env, plan="geodesic").n_cells == split.n_cells
+    assert jf.build_field(env, plan="geodesic", routes=False).n_cells == cx.n_cells
+    assert jf.build_field(env).n_cells == cx.n_cells
