@@ -96,7 +96,8 @@ def locate_points(geom: FieldGeometry, points):
 
         tie = (found < 0) & jnp.any(points[:, :, None] == geom.grid_edges[None], axis=(1, 2))
         (found,) = on_subset(tie, below, (points,), (found,), size=max(64, n // 16))
-    return found
+    # a NaN coordinate lies in no cell (the overflow pass could otherwise pick one)
+    return jnp.where(jnp.all(jnp.isfinite(points), axis=1), found, -1)
 
 
 def walk_point(geom: FieldGeometry, x, c):
