@@ -1,8 +1,8 @@
 """Path quality of the untuned field against the exact shortest path (issue 15).
 
-For every map: the default field (geodesic plan, route splits, geodesic families)
-and the paper's original construction (`plan="dijkstra", face_field="normal",
-cell_field="exit-centroid"`, the default before), each rolled out from the same
+For every map: the geodesic field (`build_field(env, plan="geodesic")`: geodesic
+plan, route splits, geodesic families) and the paper's construction (the default:
+`plan="dijkstra", face_field="normal", cell_field="exit-centroid"`), each rolled out from the same
 random starts (safe stepping, the default `dt`, every state saved). A trajectory's
 length is the sum of its chords plus the last state's distance to the goal; the
 ratio divides it by the exact geodesic distance (`jf.geodesic_distance`, exact in
@@ -54,8 +54,8 @@ MAPS = {
 }
 
 CONFIGS = {
-    "default": {},
-    "paper": dict(plan="dijkstra", face_field="normal", cell_field="exit-centroid"),
+    "geodesic": dict(plan="geodesic"),   # route splits and geodesic families follow
+    "paper": {},                         # the default: plan="dijkstra", normal / exit-centroid
 }
 
 
@@ -110,7 +110,7 @@ def main(argv=None):
     out = dict(starts=a.starts, maps={}, targets=dict(median=1.05, p90=1.15))
     for name in a.maps:
         out["maps"][name] = run_map(name, MAPS[name](), a.starts)
-    d = [m["default"] for m in out["maps"].values()]
+    d = [m["geodesic"] for m in out["maps"].values()]
     out["targets_met"] = dict(
         median=all(m["median"] <= 1.05 for m in d), p90=all(m["p90"] <= 1.15 for m in d),
         certify=all(m["certify"] for m in d), reached=all(m["reached"] == 1.0 for m in d),
