@@ -132,9 +132,6 @@ def test_trajectories_reach_a_goal_on_a_face(rooms):
     assert shapely.intersects_xy(env.free, p[..., 0], p[..., 1]).all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "open bug (issue 17 note): on the bucketed grid tables regrid drops a cell from 3 "
-    "buckets' overflow column that a full build lists"))
 def test_build_field_on_a_complex_cuts_only_there(rooms):
     env, field = rooms
     cx = field.info.complex

@@ -196,6 +196,14 @@ def grid_of(geom: FieldGeometry, origin: np.ndarray | None = None) -> dict:
     field's `origin` added; its tables keep their padded, bucketed shapes)."""
     names = ("lo", "inv_h", "shape", "strides", "cells", "overflow", "edges")
     g = {k: np.asarray(getattr(geom, "grid_" + k)) for k in names}
+    # undo the bucketed padding (`_bucket_grid`): rows past the grid's buckets and
+    # trailing candidate columns that no bucket uses, so that a grid rebuilt from
+    # this one (`regrid`) lays its candidates out as one built from the cells would
+    B = int(np.prod(g["shape"]))
+    for k in ("cells", "overflow"):
+        t = g[k][:B]
+        used = np.flatnonzero(np.any(t >= 0, axis=0))
+        g[k] = t[:, : (int(used[-1]) + 1 if len(used) else (1 if k == "cells" else 0))]
     if origin is not None:
         g["lo"] = g["lo"].astype(np.float64) + origin
         g["edges"] = g["edges"].astype(np.float64) + origin[:, None]
