@@ -312,18 +312,23 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         return x1, c1, jnp.zeros(c.shape, bool)
 
     def step(carry, k):
-        x, c, reached, hit, (a, ca, short) = carry
+        x, c, reached, hit, (a, ca, halt, short) = carry
         # the anchor of the chord checks: the last saved state (saved before step k
         # when k is a multiple of save_every)
         new_chunk = (k % save_every) == 0
         a = jnp.where(new_chunk, x, a)
         ca = jnp.where(new_chunk, c, ca)
         if compact:
-            moving = ~reached & (c >= 0)
+            moving = ~reached & (c >= 0) & ~halt
             x_new, c_new, cut = on_subset(moving, advance, (x, c, a, ca),
                                           (x, c, jnp.zeros(c.shape, bool)), size=_active_pass(n))
             # a trajectory outside every cell has no field: NaN, as a full step gives
             x_new = jnp.where((~reached & (c < 0))[:, None], jnp.nan, x_new)
+            # a row that stayed where it was with its anchor there too will stay there
+            # at every later step (the step is a function of x, c and the anchor):
+            # stop stepping it (it is reported as not reached) instead of paying every
+            # retry level at every step
+            halt = halt | (moving & jnp.all(x_new == x, axis=1) & jnp.all(a == x, axis=1))
         else:
             x_new, c_new, cut = advance(x, c, a, ca)
             x_new = jnp.where(reached[:, None], x, x_new)
@@ -332,14 +337,14 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
         short = short + cut.astype(jnp.int32)
-        return (x_new, c_new, reached | now, hit, (a, ca, short)), None
+        return (x_new, c_new, reached | now, hit, (a, ca, halt, short)), None
 
     if not compact:
         # reverse mode keeps only each step's carry and recomputes the step's
         # internals on the way back: memory O(steps * N * d), not O(steps * stages)
         step = jax.checkpoint(step)
 
-    aux = (starts, c0, jnp.zeros(n, jnp.int32))
+    aux = (starts, c0, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32))
     out = drive(step, (starts, c0, reached0, hit0, aux), dt, steps=steps, save_every=save_every,
                 stop_when_done=stop_when_done, summary_only=summary_only)
     return out if safe else dataclasses.replace(out, shortened=None)
