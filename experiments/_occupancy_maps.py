@@ -129,31 +129,39 @@ def write_movingai(path: str, blocked: np.ndarray, *, trees: np.ndarray | None =
     return path
 
 
-def octile_lengths(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
-    """Shortest 8-connected path lengths from cell `start = (row, col)` to every cell
-    (inf where unreachable): straight moves cost 1, diagonal sqrt(2), and a diagonal
-    move needs both cells beside it free (MovingAI's no-corner-cutting rule)."""
+def octile_graph(free: np.ndarray):
+    """The MovingAI grid graph of `free` (image order), CSR: 8-connected, straight
+    moves cost 1, diagonal sqrt(2), a diagonal move needs both cells beside it free
+    (MovingAI's no-corner-cutting rule)."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
 
     h, w = free.shape
     idx = np.arange(h * w).reshape(h, w)
     rows, cols, cost = [], [], []
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        # cell (r, c) -> (r + dr, c + dc) for every pair inside the grid
         lo, hi = max(0, -dc), w - max(0, dc)
         r0, r1 = slice(0, h - dr), slice(dr, h)
         c0, c1 = slice(lo, hi), slice(lo + dc, hi + dc)
         ok = free[r0, c0] & free[r1, c1]
-        if dr and dc:  # no corner cutting: both orthogonal neighbours free
+        if dr and dc:
             ok &= free[r1, c0] & free[r0, c1]
         a, b = idx[r0, c0][ok], idx[r1, c1][ok]
         rows += [a, b]
         cols += [b, a]
         c = math.sqrt(2.0) if (dr and dc) else 1.0
         cost += [np.full(a.size, c), np.full(a.size, c)]
-    g = coo_matrix((np.concatenate(cost), (np.concatenate(rows), np.concatenate(cols))),
-                   shape=(h * w, h * w)).tocsr()
+    return coo_matrix((np.concatenate(cost), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(h * w, h * w)).tocsr()
+
+
+def octile_lengths(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """Shortest 8-connected path lengths from cell `start = (row, col)` to every cell
+    (inf where unreachable), over `octile_graph`."""
+    from scipy.sparse.csgraph import dijkstra
+
+    h, w = free.shape
+    g = octile_graph(free)
+    idx = np.arange(h * w).reshape(h, w)
     d = dijkstra(g, indices=idx[start])
     return d.reshape(h, w)
 

@@ -58,6 +58,7 @@ import shapely  # noqa: E402
 
 import jax  # noqa: E402
 import jaxfield as jf  # noqa: E402
+from _occupancy_maps import octile_graph  # noqa: E402
 
 
 def log(*a):
@@ -65,30 +66,6 @@ def log(*a):
 
 
 # ------------------------------------------------------------------ grid graph
-
-
-def octile_graph(free: np.ndarray):
-    """The MovingAI grid graph of `free` (image order): 8-connected, straight moves
-    cost 1, diagonal sqrt(2), a diagonal move needs both cells beside it free."""
-    from scipy.sparse import coo_matrix
-
-    h, w = free.shape
-    idx = np.arange(h * w).reshape(h, w)
-    rows, cols, cost = [], [], []
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        lo, hi = max(0, -dc), w - max(0, dc)
-        r0, r1 = slice(0, h - dr), slice(dr, h)
-        c0, c1 = slice(lo, hi), slice(lo + dc, hi + dc)
-        ok = free[r0, c0] & free[r1, c1]
-        if dr and dc:
-            ok &= free[r1, c0] & free[r0, c1]
-        a, b = idx[r0, c0][ok], idx[r1, c1][ok]
-        rows += [a, b]
-        cols += [b, a]
-        c = math.sqrt(2.0) if (dr and dc) else 1.0
-        cost += [np.full(a.size, c), np.full(a.size, c)]
-    return coo_matrix((np.concatenate(cost), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(h * w, h * w)).tocsr()
 
 
 # ------------------------------------------------------------------ generated maps

@@ -167,6 +167,20 @@ def _as_point(goal: Any, what: str, err: type[EnvironmentError]) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 
 
+def _droppable(a, b, c, tol: float) -> np.ndarray:
+    """Vertices `b (K, 2)` (with neighbours `a`, `c`) that lie within `tol` of the
+    segment ac (clamped projection), or duplicate `a`: a ring cleans them away."""
+    ac = c - a
+    ab = b - a
+    lac = np.hypot(ac[:, 0], ac[:, 1])
+    cross = np.abs(ac[:, 0] * ab[:, 1] - ac[:, 1] * ab[:, 0])
+    t = np.where(lac > 0, (ab * ac).sum(axis=1) / np.where(lac > 0, lac**2, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    d = np.hypot(*(b - (a + t[:, None] * ac)).T)
+    d = np.where((t > 0) & (t < 1), cross / np.where(lac > 0, lac, 1.0), d)
+    return (d <= tol) | (np.hypot(ab[:, 0], ab[:, 1]) <= tol)
+
+
 def _clean_ring(xy: np.ndarray, tol: float) -> np.ndarray:
     """Remove (near-)duplicate and (near-)collinear vertices of a closed ring.
 
@@ -182,18 +196,7 @@ def _clean_ring(xy: np.ndarray, tol: float) -> np.ndarray:
         arr = np.asarray(pts)
         a = np.roll(arr, 1, axis=0)
         c = np.roll(arr, -1, axis=0)
-        ac = c - a
-        ab = arr - a
-        lac = np.hypot(ac[:, 0], ac[:, 1])
-        cross = np.abs(ac[:, 0] * ab[:, 1] - ac[:, 1] * ab[:, 0])
-        # distance of b to the segment ac (clamped projection)
-        t = np.where(lac > 0, (ab * ac).sum(axis=1) / np.where(lac > 0, lac**2, 1.0), 0.0)
-        t = np.clip(t, 0.0, 1.0)
-        d = np.hypot(*(arr - (a + t[:, None] * ac)).T)
-        d = np.where((t > 0) & (t < 1), cross / np.where(lac > 0, lac, 1.0), d)
-        # a zero-length edge ab: b is a duplicate of a
-        dup = np.hypot(ab[:, 0], ab[:, 1]) <= tol
-        flag = (d <= tol) | dup
+        flag = _droppable(a, arr, c, tol)
         if flag.any():
             # drop flagged vertices that are not next to another dropped one, so that
             # each removal is judged against its true neighbours; repeat until stable
@@ -239,16 +242,7 @@ def _clean_rings(rings: list[np.ndarray], tol: float) -> list[np.ndarray]:
         arr = xy[act]
         a = xy[prv]
         c = xy[nxt]
-        ac = c - a
-        ab = arr - a
-        lac = np.hypot(ac[:, 0], ac[:, 1])
-        cross = np.abs(ac[:, 0] * ab[:, 1] - ac[:, 1] * ab[:, 0])
-        t = np.where(lac > 0, (ab * ac).sum(axis=1) / np.where(lac > 0, lac**2, 1.0), 0.0)
-        t = np.clip(t, 0.0, 1.0)
-        d = np.hypot(*(arr - (a + t[:, None] * ac)).T)
-        d = np.where((t > 0) & (t < 1), cross / np.where(lac > 0, lac, 1.0), d)
-        dup = np.hypot(ab[:, 0], ab[:, 1]) <= tol
-        flag = (d <= tol) | dup
+        flag = _droppable(a, arr, c, tol)
         changed = np.zeros(R, dtype=bool)
         changed[r[flag]] = True
         live &= changed
