@@ -27,7 +27,7 @@ from ._checks.certify import certify
 from ._checks.sampled import free_space
 from ._errors import GoalError, JaxfieldError, PlanError, UnreachableCellsWarning
 from ._field.assemble import pack
-from ._field.pack import goal_distances, grid_of, plan_arrays, regrid, shift, to_device
+from ._field.pack import goal_weights, grid_of, plan_arrays, regrid, shift, to_device
 from ._field.params import apply_families, default_attractors, face_slots, pad_params
 from ._field.types import Field, FieldInfo, FieldParams, register_method
 from ._geometry.complex import CellComplex
@@ -185,17 +185,8 @@ def _regoal(field: Field, cx: CellComplex, plan, env, goal_radius, seconds) -> F
     C, F = geom.normals.shape[:2]  # padded cell rows, as packed
     slot, vectors, _ = face_slots(cx, plan)
     neighbor, slot_, exit_face, kind = plan_arrays(cx, plan, slot, F, C)
-    weight = np.zeros((C, F))
-    weight[cx.face_cell, cx.face_local] = 1.0
-    gd = goal_distances(cx, plan)
-    weight[plan.goal_cell, : len(gd)] = 1.0 / gd
+    weight, goal_radius = goal_weights(cx, plan, C, F, goal_radius)
     bounds = cx.bounds
-    if goal_radius is None:
-        goal_radius = min(0.5 * float(gd.min()), 0.05 * float(np.linalg.norm(bounds[1] - bounds[0])))
-    if not (0 < goal_radius <= gd.min()):
-        raise ValueError(
-            f"goal_radius must be in (0, {gd.min():.6g}] (the goal's distance to its cell's "
-            f"faces), got {goal_radius}")
     att, fv = pad_params(geom, shift(default_attractors(cx, plan), origin), vectors)
     host = [weight, neighbor, slot_, exit_face, kind, shift(plan.goal, origin), np.float64(goal_radius),
             att, fv]

@@ -17,7 +17,7 @@ from .._plan import Plan
 from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
 __all__ = ["round_faces", "build_grid", "grid_of", "regrid", "plan_arrays", "pack_geometry",
-           "goal_distances", "to_device", "choose_origin", "shift", "bucket", "pad_rows"]
+           "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket", "pad_rows"]
 
 
 def round_faces(f: int) -> int:
@@ -340,6 +340,26 @@ def _bucket_grid(grid: dict, cell_rows: int):
     return cells, over, edges
 
 
+def goal_weights(cx: CellComplex, plan: Plan, rows: int, max_faces: int,
+                 goal_radius: float | None = None):
+    """`face_weight (rows, max_faces)` (1 on every face, 1 / distance to the goal on
+    the goal cell's faces) and the goal radius (default: half the goal's distance to
+    its cell's faces, at most 5% of the map diameter; checked to be in range)."""
+    weight = np.zeros((int(rows), int(max_faces)))
+    weight[cx.face_cell, cx.face_local] = 1.0
+    gd = goal_distances(cx, plan)
+    weight[plan.goal_cell, : len(gd)] = 1.0 / gd
+    if goal_radius is None:
+        lo, hi = cx.bounds
+        goal_radius = min(0.5 * float(gd.min()), 0.05 * float(np.linalg.norm(hi - lo)))
+    if not (0 < goal_radius <= gd.min()):
+        raise ValueError(
+            f"goal_radius must be in (0, {gd.min():.6g}] (the goal's distance to its cell's "
+            f"faces), got {goal_radius}"
+        )
+    return weight, goal_radius
+
+
 def pack_geometry(
     cx: CellComplex,
     plan: Plan,
@@ -368,24 +388,13 @@ def pack_geometry(
     normals = np.zeros((n_cells, F, d))
     offsets = np.ones((n_cells, F))
     mask = np.zeros((n_cells, F), dtype=bool)
-    weight = np.zeros((n_cells, F))
     normals[fc, fl] = cx.face_normal
     offsets[fc, fl] = cx.face_offset if origin is None else cx.face_offset - cx.face_normal @ origin
     mask[fc, fl] = True
-    weight[fc, fl] = 1.0
     neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F, n_cells)
-    g, goal = plan.goal_cell, plan.goal
-    gd = goal_distances(cx, plan)
-    weight[g, : len(gd)] = 1.0 / gd
+    goal = plan.goal
+    weight, goal_radius = goal_weights(cx, plan, n_cells, F, goal_radius)
     bounds = cx.bounds
-    diameter = float(np.linalg.norm(bounds[1] - bounds[0]))
-    if goal_radius is None:
-        goal_radius = min(0.5 * float(gd.min()), 0.05 * diameter)
-    if not (0 < goal_radius <= gd.min()):
-        raise ValueError(
-            f"goal_radius must be in (0, {gd.min():.6g}] (the goal's distance to its cell's "
-            f"faces), got {goal_radius}"
-        )
     if grid is None:
         grid = build_grid(cx, buckets_per_cell=buckets_per_cell)
     scale = float(np.max(np.abs(shift(bounds, origin)))) or 1.0
