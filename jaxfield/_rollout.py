@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import jax
@@ -53,6 +53,11 @@ class Rollout:
         origin: None, or the `(d,)` origin of the field's frame when the field has
             one (`Field.origin`): `positions` are then float64 NumPy in the user's
             coordinates and `local_positions()` gives them in the field's frame.
+        halted: `(N,)` bool, a trajectory that stopped short of the goal inside the
+            free space because its step no longer moved it (safe stepping found no
+            chord to take from a state that is also its chord's anchor: it would
+            wait there at every later step). Stepping ends for it; it is not
+            reached. None where the rollout does not track it (CAD fields).
     """
 
     positions: jax.Array
@@ -62,6 +67,7 @@ class Rollout:
     dt: jax.Array
     shortened: jax.Array | None = None
     origin: jax.Array | None = None
+    halted: jax.Array | None = None
 
     def local_positions(self):
         """`positions` in the frame of the field that made them (`Field.origin`
@@ -76,6 +82,17 @@ class Rollout:
     def times(self):
         t = self.positions.shape[1]
         return jnp.arange(t) * self.dt
+
+
+class StepAux(NamedTuple):
+    """The polygonal rollout's own step state (`carry[4]`): the anchor of the chord
+    checks (the last saved state and its cell), the rows that can no longer move,
+    and each row's count of shortened steps."""
+
+    anchor: jax.Array
+    anchor_cell: jax.Array
+    halted: jax.Array
+    shortened: jax.Array
 
 
 def _walk(geom, points, cells):
@@ -337,14 +354,14 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
         now = (jnp.linalg.norm(x_new - geom.goal, axis=1) <= goal_tol) & (c_new >= 0)
         hit = jnp.where(~reached & now, k + 1, hit)
         short = short + cut.astype(jnp.int32)
-        return (x_new, c_new, reached | now, hit, (a, ca, halt, short)), None
+        return (x_new, c_new, reached | now, hit, StepAux(a, ca, halt, short)), None
 
     if not compact:
         # reverse mode keeps only each step's carry and recomputes the step's
         # internals on the way back: memory O(steps * N * d), not O(steps * stages)
         step = jax.checkpoint(step)
 
-    aux = (starts, c0, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32))
+    aux = StepAux(starts, c0, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32))
     out = drive(step, (starts, c0, reached0, hit0, aux), dt, steps=steps, save_every=save_every,
                 stop_when_done=stop_when_done, summary_only=summary_only)
     return out if safe else dataclasses.replace(out, shortened=None)
@@ -354,9 +371,9 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
     """The time loop of a rollout, shared by polygonal and CAD fields.
 
     `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit, aux)` by
-    one integration step (k the step index); `aux` is the step's own state, and
-    when it is a tuple its last entry counts each trajectory's shortened steps
-    (`Rollout.shortened`). Every `save_every`-th state is kept (or
+    one integration step (k the step index); `aux` is the step's own state: when
+    it is a `StepAux` its `shortened` counts each trajectory's shortened steps
+    (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`). Every `save_every`-th state is kept (or
     only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
     every trajectory has reached the goal or left the free space (later rows repeat
     the last state), otherwise fixed-length scans (reverse-differentiable)."""
@@ -367,7 +384,10 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
         return carry, (carry[0], carry[1])
 
     def done(carry):
-        return jnp.all(carry[2] | (carry[1] < 0))
+        over = carry[2] | (carry[1] < 0)
+        if isinstance(carry[4], StepAux):
+            over = over | carry[4].halted
+        return jnp.all(over)
 
     n_saved = steps // save_every
     if summary_only:
@@ -417,8 +437,9 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
 
 def _result(positions, cells, carry, dt):
     aux = carry[4]
-    short = aux[-1] if isinstance(aux, tuple) and aux else None
-    return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, positions.dtype), short)
+    short, halted = (aux.shortened, aux.halted) if isinstance(aux, StepAux) else (None, None)
+    return Rollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, positions.dtype), short,
+                   halted=halted)
 
 
 _STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only", "safe")
@@ -427,7 +448,7 @@ _rollout = jax.jit(_rollout_body, static_argnames=_STATIC)
 
 def _rollout_specs(spec):
     """shard_map output specs of a Rollout: everything split but the scalar dt."""
-    return Rollout(spec, spec, spec, spec, P(), spec)
+    return Rollout(spec, spec, spec, spec, P(), spec, halted=spec)
 
 
 def _concat(parts, n):
@@ -440,6 +461,7 @@ def _concat(parts, n):
         cat(*[r.steps_to_goal for r in parts]),
         parts[0].dt,
         None if parts[0].shortened is None else cat(*[r.shortened for r in parts]),
+        halted=None if parts[0].halted is None else cat(*[r.halted for r in parts]),
     )
 
 

@@ -442,18 +442,23 @@ def _cmd_rollout(args) -> int:
     if bar is not None:
         bar.close()
     reached = np.asarray(r.reached)
+    halted = np.zeros(reached.shape, bool) if r.halted is None else np.asarray(r.halted)
     np.savez_compressed(
         out,
         positions=np.asarray(r.positions),
         cells=np.asarray(r.cells),
         reached=reached,
         steps_to_goal=np.asarray(r.steps_to_goal),
+        halted=halted,
         dt=np.asarray(args.dt),
         starts=starts,
     )
     lost = int((np.asarray(r.cells)[:, 0] < 0).sum())
     if lost:
         print(f"warning: {lost} start(s) lie outside the field's cells and cannot move")
+    if halted.any():
+        print(f"warning: {int(halted.sum())} trajectory(ies) halted short of the goal: no step kept "
+              "their chord in the free space (Rollout.halted)")
     rate = f"{reached.mean():.3f} ({int(reached.sum())}/{len(reached)} reached)"
     print(f"success rate {rate}; wrote {out}")
     return 0
@@ -688,7 +693,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--progress", action="store_true",
                    help="show a progress bar on stderr (one tick per chunk of trajectories)")
     r.add_argument("--out", required=True,
-                   help="trajectories to write (.npz: positions, cells, reached, steps_to_goal)")
+                   help="trajectories to write (.npz: positions, cells, reached, steps_to_goal, "
+                        "halted)")
     r.set_defaults(func=_cmd_rollout)
 
     q = sub.add_parser("plot", help="draw a saved field (cells, trajectories, streamlines)")

@@ -44,6 +44,7 @@ def test_safe_stepping_keeps_states_and_chords_free_at_coarse_dt(clutter, clutte
     # the test bites: plain fixed steps cut corners at this dt
     assert chords_outside(env.free, plain.positions) > 0
     assert plain.shortened is None
+    assert not np.asarray(safe.halted).any()
     assert chords_outside(env.free, safe.positions) == 0
     assert bool(np.asarray(safe.reached).all())
     short = np.asarray(safe.shortened)
@@ -78,6 +79,25 @@ def test_corner_hugging_field_is_safe(clutter_starts, clutter):
     assert chords_outside(env.free, r.positions) == 0
     assert bool(np.asarray(r.reached).all())
     assert int(np.asarray(r.shortened).sum()) > 0
+
+
+def test_rows_that_cannot_move_are_reported_halted(clutter_starts, clutter):
+    """At exit_point=0 the attractor is the obstacle's corner itself (Proposition
+    2's margin is 0, the field is not certified): trajectories run into corners,
+    where no shortened step keeps its chord free. Such a row is halted (it would
+    wait there at every later step): reported, not reached, resting at a corner."""
+    env, _ = clutter
+    field = jf.build_field(env, cell_field="exit-point", face_field="toward-exit",
+                           field_options=dict(exit_point=0.0))
+    r = jf.rollout(field, clutter_starts[:6], dt=0.05, steps=3000, save_every=2)
+    reached, halted = np.asarray(r.reached), np.asarray(r.halted)
+    assert halted.any() and reached.any()          # both kinds occur in these starts
+    assert not np.any(reached & halted)
+    assert np.all(reached | halted)                # nothing else stopped them
+    last = np.asarray(r.positions)[halted, -1]
+    gap = shapely.distance(shapely.points(last), env.free.boundary)
+    assert np.all(gap < 1e-3)                      # halted at the boundary, inside
+    assert np.all(shapely.covered_by(shapely.points(last), env.free))
 
 
 def test_segment_walk_agrees_with_shapely(clutter):
