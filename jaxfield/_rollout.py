@@ -562,9 +562,12 @@ def rollout(
 def to_user_frame(field, r):
     """A rollout of the field's frame in the user's coordinates: unchanged for a
     field without an origin, else positions as float64 NumPy `local + origin`
-    (float32 cannot hold them there) and `Rollout.origin` set."""
+    (float32 cannot hold them there) and `Rollout.origin` set. Positions split over
+    several processes are gathered for that (every process receives them all)."""
     origin = field.info.origin
     if origin is None:
         return r
-    pos = np.asarray(r.positions, np.float64) + origin
+    from ._shard import to_host
+
+    pos = to_host(r.positions).astype(np.float64) + origin
     return dataclasses.replace(r, positions=pos, origin=np.asarray(origin, np.float64))

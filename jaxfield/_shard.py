@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-__all__ = ["make_mesh", "replicate", "shard_points", "mesh_of"]
+__all__ = ["make_mesh", "replicate", "shard_points", "mesh_of", "to_host"]
 
 AXIS = "points"
 
@@ -70,6 +70,17 @@ def _multi_process(mesh: Mesh) -> bool:
     return any(d.process_index != me for d in mesh.devices.flat)
 
 
+def to_host(a):
+    """`a` as NumPy holding its whole value. An array split over several processes
+    is all-gathered (`multihost_utils.process_allgather`): every process must make
+    the call (SPMD) and each receives the whole array. Non-arrays pass through."""
+    if isinstance(a, jax.Array) and not a.is_fully_addressable:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+    return np.asarray(a) if isinstance(a, (jax.Array, np.ndarray)) else a
+
+
 def mesh_of(x) -> Mesh | None:
     """The mesh of `x` if it is a jax.Array split (NamedSharding) over several devices."""
     s = getattr(x, "sharding", None)
@@ -97,6 +108,17 @@ def shard_points(points, mesh: Mesh | None = None, *, fill=np.nan):
         if points.sharding != sharding:
             points = jax.jit(lambda a: a, out_shardings=sharding)(points)
         return points, n
+    if _multi_process(mesh):
+        # the same host batch on every process: each places only its own blocks
+        # (`jax.device_put` would first compare the value across processes, which
+        # costs a collective and fails on the NaN rows of a padded batch)
+        host = np.asarray(points)
+        n = host.shape[0]
+        pad = (-n) % n_dev
+        if pad:
+            width = [(0, pad)] + [(0, 0)] * (host.ndim - 1)
+            host = np.pad(host, width, constant_values=np.asarray(fill, host.dtype))
+        return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx]), n
     a = jnp.asarray(points) if not isinstance(points, jax.Array) else points
     n = a.shape[0]
     pad = (-n) % n_dev
