@@ -30,7 +30,7 @@ LAYERS = (
     ("pipeline", ("_build",)),
     ("tuning and dynamics", ("_tune", "losses", "_dynamic")),
     ("extensions", ("cad", "nonholonomic")),
-    ("user interface", ("plot", "cli", "__main__")),
+    ("user interface", ("plot", "cli", "__main__", "distributed")),
 )
 
 
