@@ -51,6 +51,8 @@ ENV_NUM_PROCESSES = "JAXFIELD_NUM_PROCESSES"
 ENV_PROCESS_ID = "JAXFIELD_PROCESS_ID"
 ENV_COORDINATOR = "JAX_COORDINATOR_ADDRESS"   # read by jax.distributed.initialize itself
 
+ENV_NO_CACHE = "JAXFIELD_NO_CACHE"   # read by jaxfield._cache
+
 _alone = False   # an earlier `initialize` found no job to join: this process runs alone
 
 
@@ -124,15 +126,15 @@ def _free_port() -> int:
 
 
 def launch(command: list[str], n: int, *, port: int | None = None,
-           timeout: float | None = None) -> int:
+           timeout: float | None = None, stdout=None, stderr=None) -> int:
     """Run `command` as `n` processes of one JAX job on this machine; returns the
     first non-zero exit status (0 if all succeed, 124 on `timeout` seconds).
 
     Each process gets the coordinator address (127.0.0.1 and `port`, default a free
     one), the process count and its id in the environment (`initialize` reads
     them), and `JAX_PLATFORMS=cpu` unless the environment sets it. The processes
-    share this one's stdout and stderr. When one fails, or the time is up, the
-    others are stopped (SIGTERM, then SIGKILL after 5 s)."""
+    write to this one's stdout and stderr, or to the given files. When one fails,
+    or the time is up, the others are stopped (SIGTERM, then SIGKILL after 5 s)."""
     if n < 1:
         raise ValueError(f"the process count must be >= 1, got {n}")
     if not command:
@@ -145,7 +147,7 @@ def launch(command: list[str], n: int, *, port: int | None = None,
         env[ENV_NUM_PROCESSES] = str(n)
         env[ENV_PROCESS_ID] = str(i)
         env.setdefault("JAX_PLATFORMS", "cpu")
-        procs.append(subprocess.Popen(command, env=env))
+        procs.append(subprocess.Popen(command, env=env, stdout=stdout, stderr=stderr))
     deadline = None if timeout is None else time.monotonic() + timeout
     status = 0
     try:
@@ -156,7 +158,7 @@ def launch(command: list[str], n: int, *, port: int | None = None,
                 break
             if deadline is not None and time.monotonic() > deadline:
                 print(f"jaxfield.distributed: timed out after {timeout:g} s; stopping "
-                      f"{n} processes", file=sys.stderr, flush=True)
+                      f"{n} processes", file=stderr if hasattr(stderr, "write") else sys.stderr, flush=True)
                 status = 124
                 break
             time.sleep(0.05)
@@ -186,13 +188,12 @@ def _stop(procs) -> None:
 
 
 def _setup():
-    """Initialise (if launched as several processes), then the mesh to split over:
-    every device of every process, or None for one process on one device."""
-    n_proc = initialize()
+    """The mesh to split over: every device of every process, or None for one
+    process on one device (`initialize` has run)."""
     import jax
     import jaxfield as jf
 
-    mesh = jf.make_mesh() if n_proc > 1 or len(jax.devices()) > 1 else None
+    mesh = jf.make_mesh() if jax.process_count() > 1 or len(jax.devices()) > 1 else None
     return jax, jf, mesh
 
 
@@ -271,6 +272,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=None, help="coordinator port (default: a free one)")
     p.add_argument("--timeout", type=float, default=None,
                    help="stop every process after this many seconds (exit status 124)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="no persistent compilation cache (as `jaxfield --no-cache`)")
     sub = p.add_subparsers(dest="job")
     r = sub.add_parser("rollout", help="integrate trajectories, split over every process")
     r.add_argument("field", help="a saved field (.npz)")
@@ -316,9 +319,32 @@ def main(argv=None) -> int:
         parser.error("give a job (rollout, evaluate) or `-n N -- CMD ...`")
     if args.processes is not None:   # start N local processes of this same job
         job = argv[argv.index(args.job):]   # the launcher's options come before the job
+        if args.no_cache:
+            os.environ[ENV_NO_CACHE] = "1"
         return launch([sys.executable, "-m", "jaxfield.distributed", *job], args.processes,
                       port=args.port, timeout=args.timeout)
-    return args.func(args)
+    n = initialize()
+    from ._cache import compilation_cache
+
+    # one process: JAX's persistent compilation cache, as the `jaxfield` command
+    # keeps it. Several: none (a warm cache saved 3 s of 29 on a two-process run
+    # here, and JAX's sharing of compiled binaries between processes, which the
+    # cache would enable, hung in a gloo collective on CPU)
+    try:
+        with compilation_cache(disable=args.no_cache or n > 1):
+            return args.func(args)
+    except BaseException:
+        if n == 1:
+            raise
+        # a process that fails must end now: at a normal exit it would wait for the
+        # others at JAX's shutdown barrier (minutes), and they for it in a collective,
+        # so the launcher (or srun) could not see the failure and stop the job
+        import traceback
+
+        traceback.print_exc()
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(1)
 
 
 if __name__ == "__main__":  # pragma: no cover
