@@ -306,6 +306,24 @@ def _scale_devices(A):
             f"rollout {sp['rollout']:.1f}x")
 
 
+# ----------------------------------------------------------------- bench_distributed
+
+DIST = "experiments/results/bench_distributed.json"
+
+
+@figure("scale-processes", DIST)
+def _scale_processes(A):
+    d = A(DIST)
+    one, two, sp = d["one_process"], d["two_processes"], d["speedup_2_over_1"]
+    load = max(one["load_average_1min_before"], two["load_average_1min_before"])
+    return (f"a {d['n_trajectories']:,} x {d['steps']} rollout (summaries, chunks of "
+            f"{d['chunk_size']:,}) took {sec(two['steady_s'])} s over 2 processes x 1 CPU device "
+            f"against {sec(one['steady_s'])} s in 1 process ({sp['steady']:.2f}x), the first "
+            f"call (compiling) {sec(two['first_call_s'])} s against {sec(one['first_call_s'])} s, "
+            f"with outputs {'identical' if d['identical'] else 'NOT identical'} "
+            f"(load average up to {load:.1f} on the 2 cores before the runs)")
+
+
 # ------------------------------------------------------------------------- bench_peers
 
 PEERS = "experiments/peers.json"
