@@ -11,10 +11,13 @@ all arrived stops early.
 Host side, not jitted: `make_mesh`, `replicate`, `shard_points`. The sharded
 calls themselves are jitted once per (function, mesh, static options).
 
-Multi-host: after `jax.distributed.initialize()`, `make_mesh()` spans the
-devices of every process, and points built with
+Several processes: after `jax.distributed.initialize()` (or
+`jaxfield.distributed.initialize()`), `make_mesh()` spans the devices of every
+process; a host batch that every process holds alike is placed block by block
+(each process its own devices' blocks), and points built with
 `jax.make_array_from_process_local_data(sharding, local_points)` are passed to
-`evaluate` / `locate` / `rollout` as they are (see `docs/scale.md`).
+`evaluate` / `locate` / `rollout` as they are; `to_host` gathers a result
+(see `docs/scale.md`).
 """
 
 from __future__ import annotations

@@ -22,8 +22,11 @@ With `-n N` the launcher starts N processes on this machine, each with
 `JAX_COORDINATOR_ADDRESS=127.0.0.1:PORT` (a free port), `JAXFIELD_NUM_PROCESSES=N`
 and `JAXFIELD_PROCESS_ID=i`, and `JAX_PLATFORMS=cpu` unless the environment sets
 `JAX_PLATFORMS` (N local processes would otherwise share one accelerator). It
-waits for all of them; when one fails (or `--timeout` passes) it stops the others,
-so a broken run never hangs. Without `-n` a job subcommand runs as one process of
+waits for all of them; when one exits with a failure, or `--timeout` passes, it
+stops the others. A process of a rollout / evaluate job that fails exits at once;
+in a script of yours, a process that raises first waits minutes at JAX's shutdown
+barrier, so give `--timeout` (or end a failing process with `os._exit(1)`).
+Without `-n` a job subcommand runs as one process of
 a job someone else launched: `initialize()` takes the variables above, or JAX's
 cluster auto-detection (SLURM, Open MPI, Kubernetes, Cloud TPU), or, with neither,
 runs alone. Only process 0 writes the output and prints the one-line JSON summary.
