@@ -141,6 +141,7 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
     site, not once per stage: compile time is most of a first rollout's cost."""
     S = len(a)
     av, wv = jnp.asarray(a, x.dtype), jnp.asarray(w, x.dtype)
+    dt = _toward_goal(geom, x, dt)
 
     def stage(s, carry):
         k, acc, ok, _ = carry
@@ -156,6 +157,20 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
                                           (zero, zero, jnp.ones(c.shape, bool), c))
     x_new = x + (dt / div) * acc
     return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
+
+
+def _toward_goal(geom, x, dt):
+    """`(N, 1)` per-row step lengths: `dt`, or the distance to the goal where that is
+    less. A step that could pass the goal is cut to reach it at most: the field
+    turns around at the goal (it points at it from every side), so from within
+    half a step RK4's stages land on both sides and cancel, `x + dt/6 (V - 2V +
+    2V - V) = x`, a fixed point outside a goal ball smaller than the step (a
+    fuzzed map whose goal lay 0.02 from a cell face, dt 0.047: 9 of 12 starts
+    stopped 0.01 from the goal). Cut to the distance d, the last stage lands on
+    the goal and the step ends ~d/6 from it. The distance is floored away from 0
+    so its gradient stays finite at the goal."""
+    d = jnp.sqrt(jnp.maximum(jnp.sum((x - geom.goal) ** 2, axis=1), jnp.finfo(x.dtype).tiny))
+    return jnp.minimum(dt, d)[:, None]
 
 
 def _rk4(geom, params, x, c, dt, compact=True):

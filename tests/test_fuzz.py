@@ -98,15 +98,25 @@ def _check_map(free, method, offset, scale, seed):
     return "ok"
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open bug (issue 16 note): hypothesis found a polygon map (a notched 10 x 10 box, "
-    "convex decomposition) where 11 of 12 starts do not reach the goal with no step "
-    "shortened; not diagnosed yet"))
 @FAST
 @given(free=polygon_maps(), method=st.sampled_from(METHODS), tr=transforms,
        seed=st.integers(0, 1000))
 def test_random_polygon_maps(free, method, tr, seed):
     _check_map(free, method, tr[0], tr[1], seed)
+
+
+def test_goal_closer_to_a_face_than_a_step():
+    """The map hypothesis found (shrunk): a wall from the left boundary, the goal
+    0.02 from a trapezoid's face, so its goal ball (radius 0.009) is far smaller
+    than the step (diagonal / 300 = 0.047). RK4's stages used to land on both sides
+    of the goal and cancel (a fixed point 0.01 from it: 9 of 12 starts halted
+    there); a step is now cut to the goal's distance."""
+    free = shapely.from_wkt("POLYGON ((0 10, 10 10, 10 0, 0 0, 0 2, 3 2, 6 2, 6 2.3, 3 2.3, "
+                            "0 2.3, 0 10))")
+    env = jf.Environment(free, None, None).with_goal([6.369616873214543, 2.697867137638703])
+    field = jf.build_field(env, method="trapezoids")
+    assert field.geometry.goal_radius < 0.01
+    assert _check_map(free, "trapezoids", (0.0, 0.0), 1.0, 0) == "ok"
 
 
 @FAST
