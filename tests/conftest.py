@@ -1,7 +1,9 @@
 """Shared pytest setup: one tolerance helper, CPU only, compile caches per module,
-and the slow tests CI runs (`CI_SLOW`, marked `ci_slow`)."""
+JAX's persistent compilation cache for the suite, and the slow tests CI runs
+(`CI_SLOW`, marked `ci_slow`)."""
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
@@ -54,6 +56,8 @@ CI_SLOW = {
     "test_cad_shapes.py::test_check_field_passes[crossing_spheres]",
     # 3-D arrangements
     "test_nd.py::test_arrangement_3d_tetrahedron",
+    # CAD fields on two forced CPU devices in 3-D (the 2-D case is in the fast suite)
+    "test_shard.py::test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices[3d]",
     # the reverse-differentiable fixed-length rollout
     "test_scale.py::test_fixed_length_rollout_is_reverse_differentiable",
     # local repair / rebuild of a trapezoidal field
@@ -64,6 +68,20 @@ CI_SLOW = {
     "test_nonholonomic.py::test_trailers_strata_against_exact_brackets[pi_2,-pi_2]",
     "test_nonholonomic.py::test_trailers_strata_against_exact_brackets[all-perpendicular]",
 }
+
+
+def pytest_configure(config):
+    """JAX's persistent compilation cache for the suite, in `.pytest_cache/jaxfield-xla`
+    of the checkout (shared by the xdist workers; `pytest --cache-clear` empties
+    it, `JAXFIELD_NO_CACHE=1` turns it off). Compilation is most of the suite's
+    time, and the tests compile the same programs run after run: a second run
+    loads them. A first run on a fresh clone (CI) compiles everything, as before.
+    Set through `jax.config`, not the environment, so the processes that tests
+    start (the CLI cache tests, jaxfield.distributed) keep their own settings."""
+    from jaxfield._cache import enable_compilation_cache
+
+    root = Path(str(config.rootpath))
+    enable_compilation_cache(root / ".pytest_cache" / "jaxfield-xla")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -19,7 +19,26 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-__all__ = ["Collisions", "chords_into_boxes", "collisions", "collisions_sampled"]
+__all__ = ["Collisions", "chords_into_boxes", "collisions", "collisions_sampled",
+           "subprocess_env"]
+
+
+def subprocess_env(**extra) -> dict:
+    """`os.environ` plus `extra` for a Python subprocess of a test, with the suite's
+    persistent compilation cache (conftest's, when on) passed on through JAX's own
+    environment variables, so that a second run of the suite loads the programs
+    the subprocess compiled."""
+    import os
+
+    import jax
+
+    env = dict(os.environ, **extra)
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        env.update(JAX_COMPILATION_CACHE_DIR=str(cache),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    return env
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,6 @@ The in-process tests check the single-device mesh path and the helpers.
 """
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -17,6 +16,7 @@ import jax
 import pytest
 
 import jaxfield as jf
+from helpers import subprocess_env
 from maps import maze, sample_free
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +27,8 @@ SCRIPT = textwrap.dedent(
     sys.path[:0] = [{root!r}, {tests!r}]
     import numpy as np, jax, jax.numpy as jnp
     import jaxfield as jf
-    from maps import maze, sample_free
+    from helpers import subprocess_env
+from maps import maze, sample_free
 
     assert len(jax.devices()) == 2, jax.devices()
     env = maze(0)
@@ -59,7 +60,7 @@ SCRIPT = textwrap.dedent(
 
 
 def test_sharded_equals_unsharded_on_two_forced_cpu_devices():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     code = SCRIPT.format(root=str(ROOT), tests=str(ROOT / "tests"))
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=300)
@@ -90,10 +91,12 @@ CAD_SCRIPT = textwrap.dedent(
     mesh = jf.make_mesh()
     out = {{}}
     cases = {{
-        "2d": (jc.decompose([x**2 + y**2 - 1], ((-3, 3), (-3, 3))), (0.3, -2.4)),
-        "3d": (jc.decompose([x**2 + y**2 + z**2 - 1], ((-3, 3), (-3, 3), (-3, 3))), (0.1, 0.05, -1.6)),
+        "2d": lambda: (jc.decompose([x**2 + y**2 - 1], ((-3, 3), (-3, 3))), (0.3, -2.4)),
+        "3d": lambda: (jc.decompose([x**2 + y**2 + z**2 - 1], ((-3, 3), (-3, 3), (-3, 3))),
+                       (0.1, 0.05, -1.6)),
     }}
-    for name, (cad, goal) in cases.items():
+    for name in {names!r}:
+        cad, goal = cases[name]()
         field = jc.build_field(cad, goal)
         d = len(goal)
         pts = np.random.default_rng(1).uniform(-2.9, 2.9, (301, d))   # odd: the sharded path pads
@@ -114,10 +117,13 @@ CAD_SCRIPT = textwrap.dedent(
 )
 
 
-def test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices():
+# the 3-D case compiles its own locate, evaluate and rollout programs twice (one
+# and two devices): ~60 s, so it is slow (and in CI's slow run, conftest.CI_SLOW)
+@pytest.mark.parametrize("dim", ["2d", pytest.param("3d", marks=pytest.mark.slow)])
+def test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices(dim):
     pytest.importorskip("sympy")
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    code = CAD_SCRIPT.format(root=str(ROOT))
+    env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    code = CAD_SCRIPT.format(root=str(ROOT), names=[dim])
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
