@@ -85,8 +85,47 @@ def face_slots(cx: CellComplex, plan: Plan):
     per side pointing into that side's cell (Definition 3 asks both cells for an
     inward face field there, which one shared vector cannot be; no integral
     curve reaches such a face, both sides flow away from it).
+    A perpendicular vector whose margin in its admissible cone is below
+    `LIFT_MARGIN` (a wall meeting the exit face at an angle within ~2.5 degrees of
+    straight: the margin is 1 - cos of that angle) is tilted into the cone
+    (`_lift`): in float32 such a margin rounds to 0 (fuzzing found a corridor
+    0.002 high whose wall normal was exactly perpendicular to the bisector with
+    its exit face, a field that fails its certificate).
     Returns (slot per face row (E,), initial vectors (S, d), shared (S,) bool).
     """
+    slot, vectors, shared = _perpendicular_slots(cx, plan)
+    A, M, _ = _cones(cx, plan, slot, len(vectors))
+    return slot, _lift(vectors, A, M), shared
+
+
+#: the least margin `face_slots` leaves a face vector in its admissible cone
+LIFT_MARGIN = 1e-3
+
+
+def _lift(v0, A, M, tau: float = LIFT_MARGIN):
+    """Rows of `v0 (S, d)` whose least constraint margin `a . v` is below `tau`,
+    tilted along the normals of those constraints to a margin of at least `tau / 2`
+    on every constraint (rows where that is not possible keep `v0`)."""
+    dots = np.where(M, np.einsum("skd,sd->sk", A, v0), np.inf)
+    low = dots < tau
+    if not low.any(axis=1).any():
+        return v0
+    push = np.einsum("sk,skd->sd", low.astype(float), A)
+    for step in (2 * tau, 8 * tau, 32 * tau):
+        cand = _unit(v0 + step * push)
+        new = np.where(M, np.einsum("skd,sd->sk", A, cand), np.inf).min(axis=1)
+        take = low.any(axis=1) & (new >= 0.5 * tau) & (new > dots.min(axis=1))
+        v0 = np.where(take[:, None], cand, v0)
+        dots = np.where(M, np.einsum("skd,sd->sk", A, v0), np.inf)
+        low = dots < tau
+        if not low.any():
+            break
+    return v0
+
+
+def _perpendicular_slots(cx: CellComplex, plan: Plan):
+    """`face_slots` before `_lift`: every slot's vector perpendicular to its face."""
+
     c, j = cx.face_cell, cx.face_local
     m, mj = cx.face_neighbor, cx.face_neighbor_face
     exits_here = plan.exit_face[c] == j
@@ -213,7 +252,12 @@ def slot_constraints(cx: CellComplex, plan: Plan):
     (always admissible), the face rows of each slot and whether it is shared.
     Vectorised over slots."""
     slot, v0, shared = face_slots(cx, plan)
-    S, d = v0.shape
+    A, M, rows_of = _cones(cx, plan, slot, len(v0))
+    return A, M, v0, rows_of, shared
+
+
+def _cones(cx: CellComplex, plan: Plan, slot, S: int):
+    """`(A, amask, rows_of)` of `slot_constraints` for a slot assignment."""
     RA, RM = _row_constraints(cx, plan)
     pair = _slot_rows(slot, S)
     second = pair[:, 1] >= 0
@@ -225,7 +269,7 @@ def slot_constraints(cx: CellComplex, plan: Plan):
     M = np.take_along_axis(M, order, 1)
     K = int(M.sum(1).max())
     rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
-    return A[:, :K], M[:, :K], v0, rows_of, shared
+    return A[:, :K], M[:, :K], rows_of
 
 
 def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2,

@@ -45,6 +45,10 @@ TOL_REL = 1e-9
 AREA_REL = 1e-12
 #: Half size, relative to the diameter, of the square cut out where two rings touch.
 NOTCH_REL = 1e-6
+#: Shortest edge, relative to the diameter, that the field can represent: about one
+#: float32 ulp of the map's coordinates (measured from its centre); the direction
+#: of a shorter edge, hence its face's normal, is lost in the default dtype.
+FEATURE_REL = 1e-7
 
 _ROLES = ("boundary", "obstacle", "goal", "starts")
 
@@ -377,7 +381,32 @@ def _clean(geom: Any, diameter: float) -> Polygon | MultiPolygon:
         return Polygon()
     out = MultiPolygon(polys) if len(polys) > 1 else polys[0]
     out = shapely.orient_polygons(out, exterior_cw=False)
+    _check_features(out, diameter)
     return out
+
+
+def _check_features(geom, diameter: float) -> None:
+    """Refuse an edge shorter than `FEATURE_REL * diameter` (after cleaning): below
+    float32's resolution of the map, its face's normal is noise (fuzzing found a
+    6e-8 sliver on a 10 x 10 map whose face vector came out exactly perpendicular to
+    a bisector: a field that fails its certificate)."""
+    rings = shapely.get_rings(geom)
+    if not len(rings):
+        return
+    xy, idx = shapely.get_coordinates(rings, return_index=True)
+    same = idx[1:] == idx[:-1]
+    length = np.hypot(*(xy[1:] - xy[:-1]).T)
+    length = np.where(same, length, np.inf)
+    k = int(np.argmin(length))
+    limit = FEATURE_REL * diameter
+    if length[k] < limit:
+        x, y = xy[k]
+        grid = 10.0 ** np.ceil(np.log10(limit))
+        raise InvalidGeometryError(
+            f"an edge of length {length[k]:.3g} at ({x:.9g}, {y:.9g}) is shorter than the "
+            f"field resolves on this map ({FEATURE_REL:g} x its diameter {diameter:.6g} = "
+            f"{limit:.3g}, about one float32 ulp of its coordinates); snap the geometry "
+            f"first, e.g. shapely.set_precision(free, {grid:g})")
 
 
 # --------------------------------------------------------------------------------------
