@@ -27,8 +27,7 @@ SCRIPT = textwrap.dedent(
     sys.path[:0] = [{root!r}, {tests!r}]
     import numpy as np, jax, jax.numpy as jnp
     import jaxfield as jf
-    from helpers import subprocess_env
-from maps import maze, sample_free
+    from maps import maze, sample_free
 
     assert len(jax.devices()) == 2, jax.devices()
     env = maze(0)

@@ -438,6 +438,9 @@ class Environment:
     - a ring that crosses or touches itself: `SelfIntersectionError`; other invalid
       polygons (too few points, hole outside shell...): `InvalidGeometryError`;
     - nothing left of the free space: `EmptyFreeSpaceError`;
+    - after cleaning, an edge shorter than `1e-7 * diameter` (about one float32 ulp of
+      the map's coordinates: its face's normal would be noise): `InvalidGeometryError`,
+      with the place and a `shapely.set_precision` grid that snaps it away;
     - goal outside the free space or closer than `tol` to its boundary: `GoalError`;
     - a start outside the free space or in another component than the goal: `StartError`.
 
