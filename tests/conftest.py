@@ -1,6 +1,6 @@
 """Shared pytest setup: one tolerance helper, CPU only, compile caches per module,
-JAX's persistent compilation cache for the suite, and the slow tests CI runs
-(`CI_SLOW`, marked `ci_slow`)."""
+JAX's persistent compilation cache for the suite (opt-in, `JAXFIELD_TEST_CACHE=1`),
+and the slow tests CI runs (`CI_SLOW`, marked `ci_slow`)."""
 
 import os
 from pathlib import Path
@@ -71,13 +71,18 @@ CI_SLOW = {
 
 
 def pytest_configure(config):
-    """JAX's persistent compilation cache for the suite, in `.pytest_cache/jaxfield-xla`
-    of the checkout (shared by the xdist workers; `pytest --cache-clear` empties
-    it, `JAXFIELD_NO_CACHE=1` turns it off). Compilation is most of the suite's
-    time, and the tests compile the same programs run after run: a second run
-    loads them. A first run on a fresh clone (CI) compiles everything, as before.
+    """JAX's persistent compilation cache for the suite, opt-in: with
+    `JAXFIELD_TEST_CACHE=1` the compiled programs go to `.pytest_cache/jaxfield-xla`
+    of the checkout (shared by the xdist workers and the shard tests' subprocesses;
+    `pytest --cache-clear` empties it). A second run then loads them: the suite
+    took 3 min 26 s warm against 9 min 28 s cold on 2 cores. Off by default because
+    one warm run of the suite lost a worker to a segfault inside JAX's cache write
+    (`executable.serialize()` in `compilation_cache.put_executable_and_time`, jax
+    0.10.2, CPU), not reproduced since; CI and a first run compile everything.
     Set through `jax.config`, not the environment, so the processes that tests
     start (the CLI cache tests, jaxfield.distributed) keep their own settings."""
+    if os.environ.get("JAXFIELD_TEST_CACHE", "").strip().lower() not in ("1", "true", "yes", "on"):
+        return
     from jaxfield._cache import enable_compilation_cache
 
     root = Path(str(config.rootpath))
