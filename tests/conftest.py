@@ -97,6 +97,8 @@ def pytest_collection_modifyitems(config, items):
         if key in CI_SLOW:
             item.add_marker(pytest.mark.ci_slow)
             found.add(key)
+    if any("::" in str(a) for a in config.args):
+        return   # single tests picked by id: the rest of their files is not collected
     stale = {k for k in CI_SLOW - found if k.split("::")[0] in files}
     if stale:
         raise pytest.UsageError(f"CI_SLOW lists tests that do not exist: {sorted(stale)}")
