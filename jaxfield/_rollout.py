@@ -388,8 +388,8 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
     `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit, aux)` by
     one integration step (k the step index); `aux` is the step's own state: when
     it is a `StepAux` its `shortened` counts each trajectory's shortened steps
-    (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`). Every `save_every`-th state is kept (or
-    only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
+    (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`).
+    Every `save_every`-th state is kept (or only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
     every trajectory has reached the goal or left the free space (later rows repeat
     the last state), otherwise fixed-length scans (reverse-differentiable)."""
     starts, c0 = carry0[0], carry0[1]

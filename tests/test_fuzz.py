@@ -119,6 +119,29 @@ def test_goal_closer_to_a_face_than_a_step():
     assert _check_map(free, "trapezoids", (0.0, 0.0), 1.0, 0) == "ok"
 
 
+def test_wall_nearly_straight_with_its_exit_face():
+    """A corridor 0.002 high under an obstacle (found by the slow fuzz test): in the
+    convex decomposition its wall meets the exit face 0.012 degrees from straight,
+    so the wall's inward normal is admissible by 1 - cos = 2.4e-8, which is 0 in
+    float32. face_slots tilts it into its cone: the field certifies with margin."""
+    free = shapely.from_wkt("POLYGON ((0 10, 10 10, 10 0, 0 0, 0 0.001953125, 1 0.001953125, "
+                            "1 1.001953125, 0 1.001953125, 0 10))")
+    env = jf.Environment(free, (6.36961687, 2.69786714), None)
+    cert = jf.certify(jf.build_field(env, method="convex"))
+    assert cert.ok, cert.summary()
+    assert cert.margins["def3-bisector"] >= 5e-4
+
+
+def test_sliver_below_float32_resolution_is_refused():
+    """A 6e-8 sliver on a 10 x 10 map (found by the slow fuzz test; its face normal
+    was noise and the field failed its certificate) is refused by name."""
+    free = shapely.from_wkt("POLYGON ((0 10, 10 10, 10 0, 1.0000000596046448 0, "
+                            "1.0000000596046448 1.5, 5.960464477539063e-8 1.5, "
+                            "5.960464477539063e-8 1, 0 1, 0 2, 3 2, 6 2, 6 2.3, 3 2.3, 0 2.3, 0 10))")
+    with pytest.raises(jf.InvalidGeometryError, match="shorter than the field resolves"):
+        jf.Environment(free, None, None)
+
+
 @FAST
 @given(grid=grid_maps(), method=st.sampled_from(METHODS), tr=transforms,
        seed=st.integers(0, 1000))

@@ -125,7 +125,6 @@ def _lift(v0, A, M, tau: float = LIFT_MARGIN):
 
 def _perpendicular_slots(cx: CellComplex, plan: Plan):
     """`face_slots` before `_lift`: every slot's vector perpendicular to its face."""
-
     c, j = cx.face_cell, cx.face_local
     m, mj = cx.face_neighbor, cx.face_neighbor_face
     exits_here = plan.exit_face[c] == j
