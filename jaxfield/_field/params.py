@@ -169,7 +169,11 @@ def _row_constraints(cx: CellComplex, plan: Plan):
     n = cx.face_normal
     g = plan.goal_cell
     grows = np.arange(cx.face_start[g], cx.face_start[g + 1])
-    gverts = [np.asarray(cx.face_vertices[g][k], dtype=np.float64) for k in range(len(grows))]
+    if cx.explicit_face_vertices is None and d == 2:
+        # the goal cell's own edges (`cx.face_vertices` would build every cell's)
+        gverts = list(np.stack([cx.vertex[grows], cx.vertex[cx._next_vertex[grows]]], axis=1))
+    else:
+        gverts = [np.asarray(cx.face_vertices[g][k], dtype=np.float64) for k in range(len(grows))]
     K = max(2, 1 + max(len(v) for v in gverts))
     A = np.zeros((E, K, d))
     M = np.zeros((E, K), bool)
@@ -251,12 +255,14 @@ def slot_constraints(cx: CellComplex, plan: Plan):
     (always admissible), the face rows of each slot and whether it is shared.
     Vectorised over slots."""
     slot, v0, shared = face_slots(cx, plan)
-    A, M, rows_of = _cones(cx, plan, slot, len(v0))
+    A, M, pair = _cones(cx, plan, slot, len(v0))
+    rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
     return A, M, v0, rows_of, shared
 
 
 def _cones(cx: CellComplex, plan: Plan, slot, S: int):
-    """`(A, amask, rows_of)` of `slot_constraints` for a slot assignment."""
+    """`(A, amask, pair)` of `slot_constraints` for a slot assignment (`pair (S, 2)`:
+    each slot's face rows, -1 for a slot of one row)."""
     RA, RM = _row_constraints(cx, plan)
     pair = _slot_rows(slot, S)
     second = pair[:, 1] >= 0
@@ -267,8 +273,7 @@ def _cones(cx: CellComplex, plan: Plan, slot, S: int):
     A = np.take_along_axis(A, order[..., None], 1)
     M = np.take_along_axis(M, order, 1)
     K = int(M.sum(1).max())
-    rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
-    return A[:, :K], M[:, :K], rows_of
+    return A[:, :K], M[:, :K], pair
 
 
 def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin: float = 0.2,
