@@ -93,9 +93,16 @@ def face_slots(cx: CellComplex, plan: Plan):
     its exit face, a field that fails its certificate).
     Returns (slot per face row (E,), initial vectors (S, d), shared (S,) bool).
     """
+    slot, v0, shared, _, _, _ = _lifted_slots(cx, plan)
+    return slot, v0, shared
+
+
+def _lifted_slots(cx: CellComplex, plan: Plan):
+    """`(slot, v0, shared, A, amask, pair)`: the slots, their cones, and the vectors
+    lifted into them, computed once for `face_slots` and `slot_constraints`."""
     slot, vectors, shared = _perpendicular_slots(cx, plan)
-    A, M, _ = _cones(cx, plan, slot, len(vectors))
-    return slot, _lift(vectors, A, M), shared
+    A, M, pair = _cones(cx, plan, slot, len(vectors))
+    return slot, _lift(vectors, A, M), shared, A, M, pair
 
 
 #: the least margin `face_slots` leaves a face vector in its admissible cone
@@ -254,8 +261,7 @@ def slot_constraints(cx: CellComplex, plan: Plan):
     and the goal-cell cone), `amask (S, K)`, the perpendicular vectors `v0 (S, d)`
     (always admissible), the face rows of each slot and whether it is shared.
     Vectorised over slots."""
-    slot, v0, shared = face_slots(cx, plan)
-    A, M, pair = _cones(cx, plan, slot, len(v0))
+    _, v0, shared, A, M, pair = _lifted_slots(cx, plan)
     rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
     return A, M, v0, rows_of, shared
 
