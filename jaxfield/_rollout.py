@@ -317,12 +317,14 @@ def _active_pass(n: int) -> int:
     return int(min(n, max(256, -(-n // 8))))
 
 
-def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_done,
-                  integrator="rk4", summary_only=False, refine=(8, 64, 512), safe=True):
+def _rollout_body(field, starts, dt, goal_tol, limit=None, *, steps, save_every,
+                  stop_when_done, integrator="rk4", summary_only=False, refine=(8, 64, 512),
+                  safe=True):
     """The rollout of one batch (not jitted here: `_rollout` jits it, the sharded
     path runs it per device under `shard_map`). `refine`: the substep counts of
     the retries of a suspect step (see `_refined_step`); `safe`: safe stepping
-    (`_safe_step`), the chords walked from the last saved state."""
+    (`_safe_step`), the chords walked from the last saved state. `limit`: see
+    `drive` (a traced chunk count, so `steps` is only the buffer's capacity)."""
     geom, params = field.geometry, field.params
     method = INTEGRATORS[integrator]
     c0 = locate_points(geom, starts)
@@ -378,11 +380,11 @@ def _rollout_body(field, starts, dt, goal_tol, *, steps, save_every, stop_when_d
 
     aux = StepAux(starts, c0, jnp.zeros(n, bool), jnp.zeros(n, jnp.int32))
     out = drive(step, (starts, c0, reached0, hit0, aux), dt, steps=steps, save_every=save_every,
-                stop_when_done=stop_when_done, summary_only=summary_only)
+                stop_when_done=stop_when_done, summary_only=summary_only, limit=limit)
     return out if safe else dataclasses.replace(out, shortened=None)
 
 
-def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
+def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only, limit=None):
     """The time loop of a rollout, shared by polygonal and CAD fields.
 
     `step(carry, k) -> (carry, None)` advances `carry = (x, c, reached, hit, aux)` by
@@ -391,7 +393,12 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
     (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`).
     Every `save_every`-th state is kept (or only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
     every trajectory has reached the goal or left the free space (later rows repeat
-    the last state), otherwise fixed-length scans (reverse-differentiable)."""
+    the last state), otherwise fixed-length scans (reverse-differentiable).
+
+    `limit` (with `stop_when_done`; traced): integrate at most `limit` chunks of
+    `save_every` steps, `steps // save_every` being then only the capacity of the
+    saved-state buffer, so one compiled program serves every step count up to it
+    (see `step_plan`); rows past `limit` repeat the last state."""
     starts, c0 = carry0[0], carry0[1]
 
     def chunk(carry, k0):
@@ -405,6 +412,8 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
         return jnp.all(over)
 
     n_saved = steps // save_every
+    # with summary_only there is no buffer: `limit` alone bounds the loop
+    stop = n_saved if limit is None else limit if summary_only else jnp.minimum(limit, n_saved)
     if summary_only:
         # no stored path: the carry alone, so memory is O(N) whatever `steps` is
         if not stop_when_done:
@@ -412,7 +421,7 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
         else:
             def more(state):
                 k, carry = state
-                return (k < n_saved) & ~done(carry)
+                return (k < stop) & ~done(carry)
 
             def body(state):
                 k, carry = state
@@ -434,7 +443,7 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
 
         def more(state):
             k, carry, _, _ = state
-            return (k < n_saved) & ~done(carry)
+            return (k < stop) & ~done(carry)
 
         def body(state):
             k, carry, xs, cs = state
@@ -448,6 +457,38 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only):
     positions = jnp.concatenate([starts[None], xs], axis=0).swapaxes(0, 1)
     cells = jnp.concatenate([c0[None], cs], axis=0).swapaxes(0, 1)
     return _result(positions, cells, carry, dt)
+
+
+def _capacity(n: int) -> int:
+    """The saved-state buffer for `n` chunks: the least of 2^e and 3 * 2^(e-2) that
+    holds them (at most 1.5 x, usually less), so nearby step counts share one
+    compiled program."""
+    if n <= 3:
+        return n
+    e = (n - 1).bit_length()
+    three = 3 << (e - 2)
+    return three if three >= n else 1 << e
+
+
+def step_plan(steps: int, save_every: int, stop_when_done: bool, summary_only: bool):
+    """`(static steps, traced chunk limit or None)` for `drive`: a rollout that stops
+    when done runs in a `while_loop`, so its step count need not be static; only
+    its saved-state buffer's size is, bucketed by `_capacity` (none at all with
+    `summary_only`). Fixed-length scans (reverse mode) keep `steps` static."""
+    if not stop_when_done:
+        return steps, None
+    n = steps // save_every
+    cap = 1 if summary_only else _capacity(n)
+    return cap * save_every, jnp.asarray(n, jnp.int32)
+
+
+def trim(r, steps: int, save_every: int, summary_only: bool):
+    """The first `steps // save_every + 1` saved states of a rollout run with a
+    bucketed buffer (`step_plan`): what the user asked for."""
+    keep = 2 if summary_only else steps // save_every + 1
+    if r.positions.shape[1] == keep:
+        return r
+    return dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep])
 
 
 def _result(positions, cells, carry, dt):
@@ -504,7 +545,9 @@ def rollout(
     `stop_when_done` (default) integration ends once every trajectory has reached
     the goal (or left the free space) and the remaining rows repeat the final
     state; pass False for a fixed-length `lax.scan` (reverse-mode differentiable).
-    Jitted; a new `steps`/`save_every` compiles anew.
+    Jitted; with `stop_when_done` the step count is a traced value (the saved
+    states' buffer is bucketed to at most 1.5 x), so a new `steps` rarely
+    compiles anew; a new `save_every`, or `steps` with `stop_when_done=False`, does.
 
     Options for large batches:
 
@@ -560,7 +603,8 @@ def rollout(
         goal_tol = 0.25 * field.geometry.goal_radius
     dtype = field.dtype
     dt_a, tol_a = jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype)
-    static = dict(steps=steps, save_every=save_every, stop_when_done=bool(stop_when_done),
+    cap, limit = step_plan(steps, save_every, bool(stop_when_done), bool(summary_only))
+    static = dict(steps=cap, save_every=save_every, stop_when_done=bool(stop_when_done),
                   integrator=integrator, summary_only=bool(summary_only), safe=bool(safe))
     m = _mesh_for(mesh, x)
 
@@ -568,11 +612,14 @@ def rollout(
 
     def run(batch):
         if m is None:
-            return _rollout(arrays, batch, dt_a, tol_a, **static)
-        from ._shard import sharded_call
+            r = _rollout(arrays, batch, dt_a, tol_a, limit, **static)
+        else:
+            from ._shard import sharded_call
 
-        return sharded_call(_rollout_body, m, arrays, (batch,), (dt_a, tol_a),
-                            out_specs=_rollout_specs, static=tuple(static.items()))
+            extra = (dt_a, tol_a) if limit is None else (dt_a, tol_a, limit)
+            r = sharded_call(_rollout_body, m, arrays, (batch,), extra,
+                             out_specs=_rollout_specs, static=tuple(static.items()))
+        return trim(r, steps, save_every, bool(summary_only))
 
     n = x.shape[0]
     if chunk_size is None or chunk_size >= n:

@@ -118,6 +118,18 @@ def test_rollout_save_every_and_stop(office):
     np.testing.assert_allclose(np.asarray(thin.positions), np.asarray(full.positions)[:, ::10], atol=1e-5)
     fixed = jf.rollout(field, env.starts, dt=0.02, steps=600, stop_when_done=False)
     np.testing.assert_array_equal(np.asarray(fixed.positions), np.asarray(full.positions))
+    # stopping when done, the step count is traced: 700 steps run the 600-step
+    # program (one bucketed buffer of saved states), and its first 601 states are
+    # those of the 600-step run
+    from jaxfield import _rollout as R
+
+    n_programs = R._rollout._cache_size()
+    longer = jf.rollout(field, env.starts, dt=0.02, steps=700)
+    assert R._rollout._cache_size() == n_programs
+    assert longer.positions.shape == (len(env.starts), 701, 2)
+    np.testing.assert_array_equal(np.asarray(longer.positions)[:, :601], np.asarray(full.positions))
+    hit = np.asarray(full.steps_to_goal)
+    np.testing.assert_array_equal(np.asarray(longer.steps_to_goal)[hit >= 0], hit[hit >= 0])
     with pytest.raises(ValueError, match="multiple"):
         jf.rollout(field, env.starts, steps=601, save_every=10)
     with pytest.raises(ValueError, match="dt"):

@@ -44,7 +44,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .._field.kernel import bump, bump_parameter, goal_decay, unit
-from .._rollout import Rollout, _concat, drive
+from .._rollout import Rollout, _concat, drive, step_plan, trim
 from .._compact import row_map
 from .._field.types import float_dtype
 from ._algebra import section_near
@@ -655,8 +655,8 @@ def _step(f, x, c, dt, method):
     return x1, c1
 
 
-def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, method,
-                  summary_only):
+def _rollout_impl(f, starts, dt, goal_tol, limit=None, *, steps, save_every, stop_when_done,
+                  method, summary_only):
     c0 = _loc(f, starts)
     reached0 = (jnp.linalg.norm(starts - f.goal, axis=1) <= goal_tol) & (c0 >= 0)
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
@@ -672,7 +672,7 @@ def _rollout_impl(f, starts, dt, goal_tol, steps, save_every, stop_when_done, me
         return (xn, cn, reached | now, hit, aux), None
 
     return drive(step, (starts, c0, reached0, hit0, ()), dt, steps=steps, save_every=save_every,
-                 stop_when_done=stop_when_done, summary_only=summary_only)
+                 stop_when_done=stop_when_done, summary_only=summary_only, limit=limit)
 
 
 _rollout_jit = jax.jit(_rollout_impl, static_argnames=(
@@ -696,19 +696,23 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
     if len(lead) != 1:
         raise CADError(f"starts must have shape (N, {f.dim}), got {tuple(jnp.shape(starts))}")
     tol = 0.25 * f.goal_radius if goal_tol is None else jnp.asarray(goal_tol, f.dtype)
-    kw = dict(steps=steps, save_every=save_every, stop_when_done=bool(stop_when_done),
+    cap, limit = step_plan(steps, save_every, bool(stop_when_done), bool(summary_only))
+    kw = dict(steps=cap, save_every=save_every, stop_when_done=bool(stop_when_done),
               method=integrator, summary_only=bool(summary_only))
     dt_a = jnp.asarray(dt, f.dtype)
     n = x.shape[0]
 
     def run(b):
         if mesh is None:
-            return _rollout_jit(f, b, dt_a, tol, **kw)
-        from .._rollout import _rollout_specs
-        from .._shard import sharded_call
+            r = _rollout_jit(f, b, dt_a, tol, limit, **kw)
+        else:
+            from .._rollout import _rollout_specs
+            from .._shard import sharded_call
 
-        return sharded_call(_rollout_impl, mesh, f, (b,), (dt_a, tol),
-                            out_specs=_rollout_specs, static=tuple(sorted(kw.items())))
+            extra = (dt_a, tol) if limit is None else (dt_a, tol, limit)
+            r = sharded_call(_rollout_impl, mesh, f, (b,), extra,
+                             out_specs=_rollout_specs, static=tuple(sorted(kw.items())))
+        return trim(r, steps, save_every, bool(summary_only))
 
     if chunk_size is None or chunk_size >= n:
         out = run(x)

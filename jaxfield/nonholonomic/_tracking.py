@@ -57,7 +57,7 @@ from .._errors import JaxfieldError, StartError
 from .._field.kernel import vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
-from .._rollout import Rollout, _track
+from .._rollout import Rollout, _track, step_plan, trim
 
 __all__ = [
     "Unicycle",
@@ -317,8 +317,10 @@ def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
     return q1, c1, u
 
 
-def _track_body(field, poses, dt, goal_tol, noise_scale, key, *, model, steps, save_every,
-                refine=REFINE):
+def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, steps,
+                save_every, refine=REFINE):
+    """`steps // save_every` is the saved poses' buffer (bucketed, see
+    `jaxfield._rollout.step_plan`); `limit` (traced) the chunks to integrate."""
     geom, params = field.geometry, field.params
     c0 = locate_points(geom, poses[:, :2])
     n = poses.shape[0]
@@ -350,7 +352,7 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, *, model, steps, s
 
     def more(state):
         k, carry = state[0], state[1]
-        return (k < n_saved) & ~jnp.all(carry[2])
+        return (k < jnp.minimum(limit, n_saved)) & ~jnp.all(carry[2])
 
     def body(state):
         k, carry, qs, cs, us = state
@@ -429,8 +431,8 @@ def track(
     counts as reached. `steps` must be a multiple of `save_every`. `refine`: the
     substep counts with which a step after which `|e|` grew is redone (default
     (8, 64, 512); fewer levels run faster on fields with many sharp turns, `()`
-    turns it off). Jitted; a new model, `steps`, `save_every` or `refine` compiles
-    anew.
+    turns it off). Jitted; a new model, `save_every` or `refine` compiles anew, a
+    new `steps` only when it needs a larger buffer of saved poses (bucketed).
 
     **Raises** `TrackingError` for bad shapes or bounds, `StartError` when a start
     lies outside the field's free space.
@@ -454,10 +456,16 @@ def track(
     if sv < 0 or so < 0:
         raise TrackingError(f"noise standard deviations must be >= 0, got {noise}")
     dtype = field.dtype
+    cap, limit = step_plan(int(steps), int(save_every), True, False)
     r = _track_jit(field.arrays(), p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
-                   jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed),
-                   model=model, steps=int(steps), save_every=int(save_every),
+                   jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed), limit,
+                   model=model, steps=cap, save_every=int(save_every),
                    refine=tuple(int(n) for n in refine))
+    r = trim(r, int(steps), int(save_every), False)
+    keep = r.positions.shape[1] - 1
+    if r.inputs.shape[1] != keep:
+        r = dataclasses.replace(r, inputs=r.inputs[:, :keep],
+                                heading_error=r.heading_error[:, :keep + 1])
     return _user_poses(field, r)
 
 
