@@ -4,7 +4,8 @@ Prints ONE JSON object (progress on stderr). Per map of `bench_peers.py` (maze,
 clutter of 400 obstacles, floor plan, U-trap, spiral), Q random starts, the same
 rollout twice in the same process: `safe=False` (plain fixed RK4 steps, the
 rollout before safe stepping) and `safe=True` (the default). For each: compile
-time (first call - steady call), the steady wall time (median of 3), the RK4
+time (first call - steady call), the steady wall time (median of 7 calls,
+plain and safe calls interleaved so that a change of load hits both), the RK4
 steps actually executed (a trajectory that arrived after k steps did k), the
 shortened steps, the trajectories with a saved state or a chord between saved
 states outside the free space (shapely, exact), and the success rate. The
@@ -60,23 +61,31 @@ def executed_steps(r, steps: int) -> int:
     return int(np.where(k >= 0, k, steps).sum())
 
 
-def run(field, free, starts, dt, steps, safe, repeats=3):
-    kw = dict(dt=dt, steps=steps, safe=safe)
+def _timed(field, starts, kw):
     t0 = time.perf_counter()
     r = jf.rollout(field, starts, **kw)
     jax.block_until_ready(r.positions)
-    first = time.perf_counter() - t0
-    walls = []
+    return r, time.perf_counter() - t0
+
+
+def run_pair(field, free, starts, dt, steps, repeats=7):
+    """plain and safe rollouts of the same starts: first calls, then `repeats`
+    interleaved timed calls of each (medians)."""
+    kws = {"plain": dict(dt=dt, steps=steps, safe=False), "safe": dict(dt=dt, steps=steps, safe=True)}
+    first = {k: _timed(field, starts, kw) for k, kw in kws.items()}
+    walls = {k: [] for k in kws}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        r = jf.rollout(field, starts, **kw)
-        jax.block_until_ready(r.positions)
-        walls.append(time.perf_counter() - t0)
-    steady = float(np.median(walls))
-    return dict(compile_s=max(0.0, first - steady), steady_s=steady,
-                executed_steps=executed_steps(r, steps),
-                shortened=None if r.shortened is None else int(np.asarray(r.shortened).sum()),
-                outside=outside(free, r.positions), success=float(np.asarray(r.reached).mean()))
+        for k, kw in kws.items():
+            walls[k].append(_timed(field, starts, kw)[1])
+    out = {}
+    for k in kws:
+        r = first[k][0]
+        steady = float(np.median(walls[k]))
+        out[k] = dict(compile_s=max(0.0, first[k][1] - steady), steady_s=steady,
+                      executed_steps=executed_steps(r, steps),
+                      shortened=None if r.shortened is None else int(np.asarray(r.shortened).sum()),
+                      outside=outside(free, r.positions), success=float(np.asarray(r.reached).mean()))
+    return out["plain"], out["safe"]
 
 
 def main(argv=None):
@@ -95,8 +104,7 @@ def main(argv=None):
         m = dict(n_cells=int(field.n_cells))
         for label, dt in (("dt_0.02", 0.02), (f"dt_diag/100={coarse:.3f}", coarse)):
             steps = args.steps if dt == 0.02 else max(600, int(args.steps * 0.02 / dt) * 2)
-            plain = run(field, env.free, starts, dt, steps, False)
-            safe = run(field, env.free, starts, dt, steps, True)
+            plain, safe = run_pair(field, env.free, starts, dt, steps)
             m[label] = dict(plain=plain, safe=safe, steady_ratio=safe["steady_s"] / plain["steady_s"])
             log(name, label, f"plain {plain['steady_s']:.3f}s out {plain['outside']} | safe "
                 f"{safe['steady_s']:.3f}s out {safe['outside']} shortened {safe['shortened']} | "
