@@ -90,13 +90,8 @@ def test_shape_decomposes(name):
 # (-0.605, 0.416, 0.006), in the thin free wedge where the two surfaces meet (just
 # outside both: y^2 + z^2 = 0.173 > 0.16, 0.611 from the sphere's centre > 0.6);
 # strict, so CI notices when it is fixed
-STALLS = pytest.mark.xfail(strict=True, reason=(
-    "open bug: 2 of 16 starts stall in the wedge where the sphere meets the tube"))
-
-
 @pytest.mark.parametrize("name", [
-    pytest.param(n, marks=[SLOW, STALLS] if n == "sphere_crossing_tube" else SLOW)
-    for n in sorted(SHAPES)])
+    pytest.param(n, marks=SLOW) for n in sorted(SHAPES)])
 def test_shape_field(name):
     """16 random free starts reach the goal; no saved state and no chord (4 points
     each) in an obstacle by the polynomial signs; `locate` equals the exact locator

@@ -622,14 +622,22 @@ def _step(f, x, c, dt, method):
     # an RK4 stage beyond a sliver mixes fields that do not match across non-exit faces)
     succ = getattr(f, "successor", None)
 
-    def stages_ok(c_old, stage_cells):
+    def stages_ok(c_old, stage_cells, c_new):
         ok = jnp.ones(c_old.shape, bool)
         if succ is None:
             return ok
         nxt = succ[jnp.maximum(c_old, 0)]
         nxt2 = jnp.where(nxt >= 0, succ[jnp.maximum(nxt, 0)], -1)
+        # the step's own end cell (a neighbour, by `ok_of`) and its successor count
+        # as on the plan too: near a fold of a section (where it meets a cylinder
+        # wall with a vertical tangent) the fitted sections leave the field a small
+        # component across a non-exit face, and a trajectory that crosses it goes on
+        # by the next cell's field (to the same later cells) instead of waiting for
+        # ever at the face (the sphere crossing a tube stalled there)
+        new_nxt = jnp.where(c_new >= 0, succ[jnp.maximum(c_new, 0)], -1)
         for cs_ in stage_cells:
-            ok = ok & ((cs_ == c_old) | ((cs_ == nxt) & (nxt >= 0)) | ((cs_ == nxt2) & (nxt2 >= 0)))
+            ok = ok & ((cs_ == c_old) | ((cs_ == nxt) & (nxt >= 0)) | ((cs_ == nxt2) & (nxt2 >= 0))
+                       | ((cs_ == c_new) & (c_new >= 0)) | ((cs_ == new_nxt) & (new_nxt >= 0)))
         return ok
 
     def redo(state, n):
@@ -640,7 +648,7 @@ def _step(f, x, c, dt, method):
             xs, cs, okall = carry
             xn, stage_cells = adv(f, xs, h)
             cn = _loc(f, xn)
-            good = ok_of(cs, cn) & stages_ok(cs, stage_cells)
+            good = ok_of(cs, cn) & stages_ok(cs, stage_cells, cn)
             return jnp.where(good[:, None], xn, xs), jnp.where(good, cn, cs), okall & good
 
         xs, cs, okall = jax.lax.fori_loop(0, n, body, (x, c, jnp.ones_like(bad)))
