@@ -391,9 +391,9 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only, 
     one integration step (k the step index); `aux` is the step's own state: when
     it is a `StepAux` its `shortened` counts each trajectory's shortened steps
     (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`).
-    Every `save_every`-th state is kept (or only the last, `summary_only`); with `stop_when_done` a `while_loop` ends once
-    every trajectory has reached the goal or left the free space (later rows repeat
-    the last state), otherwise fixed-length scans (reverse-differentiable).
+    Every `save_every`-th state is kept (or only the last, `summary_only`); with
+    `stop_when_done` a `while_loop` ends once every trajectory has reached the goal
+    or left the free space (later rows repeat the last state), otherwise fixed-length scans (reverse-differentiable).
 
     `limit` (with `stop_when_done`; traced): integrate at most `limit` chunks of
     `save_every` steps, `steps // save_every` being then only the capacity of the
@@ -489,6 +489,21 @@ def trim(r, steps: int, save_every: int, summary_only: bool):
     if r.positions.shape[1] == keep:
         return r
     return dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep])
+
+
+def run_batch(jitted, body, mesh, field, batch, scalars, static: dict, steps: int):
+    """One batch of a rollout (polygonal or CAD): `jitted(field, batch, dt, goal_tol,
+    limit, **static)` on one device, or `body` split over `mesh`; the result cut to
+    the `steps` asked for (`trim`). `scalars = (dt, goal_tol, limit)`, from `step_plan`."""
+    if mesh is None:
+        r = jitted(field, batch, *scalars, **static)
+    else:
+        from ._shard import sharded_call
+
+        extra = scalars if scalars[2] is not None else scalars[:2]
+        r = sharded_call(body, mesh, field, (batch,), extra, out_specs=_rollout_specs,
+                         static=tuple(sorted(static.items())))
+    return trim(r, steps, static["save_every"], static["summary_only"])
 
 
 def _result(positions, cells, carry, dt):
@@ -611,15 +626,8 @@ def rollout(
     arrays = field.arrays()   # compiled code shared by every map of the same shapes
 
     def run(batch):
-        if m is None:
-            r = _rollout(arrays, batch, dt_a, tol_a, limit, **static)
-        else:
-            from ._shard import sharded_call
-
-            extra = (dt_a, tol_a) if limit is None else (dt_a, tol_a, limit)
-            r = sharded_call(_rollout_body, m, arrays, (batch,), extra,
-                             out_specs=_rollout_specs, static=tuple(static.items()))
-        return trim(r, steps, save_every, bool(summary_only))
+        return run_batch(_rollout, _rollout_body, m, arrays, batch, (dt_a, tol_a, limit), static,
+                         steps)
 
     n = x.shape[0]
     if chunk_size is None or chunk_size >= n:

@@ -44,7 +44,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .._field.kernel import bump, bump_parameter, goal_decay, unit
-from .._rollout import Rollout, _concat, drive, step_plan, trim
+from .._rollout import Rollout, _concat, drive, run_batch, step_plan
 from .._compact import row_map
 from .._field.types import float_dtype
 from ._algebra import section_near
@@ -617,9 +617,9 @@ def _step(f, x, c, dt, method):
         return (c_new >= 0) & ((c_new == c_old) | jnp.any(nb == c_new[:, None], axis=1))
 
     # fields with a `successor` array (3-D) also redo steps whose intermediate stages
-    # sample a cell off the plan (not the current one, its successor or the next one;
-    # thin cells:
-    # an RK4 stage beyond a sliver mixes fields that do not match across non-exit faces)
+    # sample a cell off the plan (not the current one, its successor or the next one,
+    # nor the step's end cell or its successor; thin cells: an RK4 stage beyond a
+    # sliver mixes fields that do not match across non-exit faces)
     succ = getattr(f, "successor", None)
 
     def stages_ok(c_old, stage_cells, c_new):
@@ -711,16 +711,7 @@ def rollout(f: CADField, starts, dt=0.02, steps=2000, *, goal_tol=None, save_eve
     n = x.shape[0]
 
     def run(b):
-        if mesh is None:
-            r = _rollout_jit(f, b, dt_a, tol, limit, **kw)
-        else:
-            from .._rollout import _rollout_specs
-            from .._shard import sharded_call
-
-            extra = (dt_a, tol) if limit is None else (dt_a, tol, limit)
-            r = sharded_call(_rollout_impl, mesh, f, (b,), extra,
-                             out_specs=_rollout_specs, static=tuple(sorted(kw.items())))
-        return trim(r, steps, save_every, bool(summary_only))
+        return run_batch(_rollout_jit, _rollout_impl, mesh, f, b, (dt_a, tol, limit), kw, steps)
 
     if chunk_size is None or chunk_size >= n:
         out = run(x)
