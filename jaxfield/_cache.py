@@ -31,7 +31,9 @@ ENV_DIR = "JAXFIELD_CACHE_DIR"
 ENV_OFF = "JAXFIELD_NO_CACHE"
 
 
-def _off(value: str | None) -> bool:
+def truthy(value: str | None) -> bool:
+    """Whether an environment variable's value turns its switch on (set, and not
+    empty, 0, false, no or off)."""
     return value is not None and value.strip().lower() not in ("", "0", "false", "no", "off")
 
 
@@ -67,7 +69,7 @@ def enable_compilation_cache(path: str | os.PathLike | None = None, *,
     JAX was already given is kept (and returned). A directory that cannot be created
     leaves the cache off (returns None) rather than failing the command.
     """
-    if disable or _off(os.environ.get(ENV_OFF)):
+    if disable or truthy(os.environ.get(ENV_OFF)):
         return None
     import jax
 

@@ -393,7 +393,8 @@ def drive(step, carry0, dt, *, steps, save_every, stop_when_done, summary_only, 
     (`Rollout.shortened`) and its `halted` rows count as done (`Rollout.halted`).
     Every `save_every`-th state is kept (or only the last, `summary_only`); with
     `stop_when_done` a `while_loop` ends once every trajectory has reached the goal
-    or left the free space (later rows repeat the last state), otherwise fixed-length scans (reverse-differentiable).
+    or left the free space (later rows repeat the last state), otherwise
+    fixed-length scans (reverse-differentiable).
 
     `limit` (with `stop_when_done`; traced): integrate at most `limit` chunks of
     `save_every` steps, `steps // save_every` being then only the capacity of the

@@ -81,9 +81,10 @@ def pytest_configure(config):
     0.10.2, CPU), not reproduced since; CI and a first run compile everything.
     Set through `jax.config`, not the environment, so the processes that tests
     start (the CLI cache tests, jaxfield.distributed) keep their own settings."""
-    if os.environ.get("JAXFIELD_TEST_CACHE", "").strip().lower() not in ("1", "true", "yes", "on"):
+    from jaxfield._cache import enable_compilation_cache, truthy
+
+    if not truthy(os.environ.get("JAXFIELD_TEST_CACHE")):
         return
-    from jaxfield._cache import enable_compilation_cache
 
     root = Path(str(config.rootpath))
     enable_compilation_cache(root / ".pytest_cache" / "jaxfield-xla")

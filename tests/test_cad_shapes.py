@@ -86,12 +86,7 @@ def test_shape_decomposes(name):
     assert (exact < 0).sum() > 0 or name == "sphere_touching_wall"
 
 
-# open bug: on the sphere crossing the tube, 2 of the 16 starts stall at
-# (-0.605, 0.416, 0.006), in the thin free wedge where the two surfaces meet (just
-# outside both: y^2 + z^2 = 0.173 > 0.16, 0.611 from the sphere's centre > 0.6);
-# strict, so CI notices when it is fixed
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=SLOW) for n in sorted(SHAPES)])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=SLOW) for n in sorted(SHAPES)])
 def test_shape_field(name):
     """16 random free starts reach the goal; no saved state and no chord (4 points
     each) in an obstacle by the polynomial signs; `locate` equals the exact locator

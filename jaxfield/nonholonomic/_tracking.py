@@ -57,7 +57,7 @@ from .._errors import JaxfieldError, StartError
 from .._field.kernel import vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
-from .._rollout import Rollout, _track, step_plan, trim
+from .._rollout import Rollout, _track, step_plan
 
 __all__ = [
     "Unicycle",
@@ -461,11 +461,11 @@ def track(
                    jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed), limit,
                    model=model, steps=cap, save_every=int(save_every),
                    refine=tuple(int(n) for n in refine))
-    r = trim(r, int(steps), int(save_every), False)
-    keep = r.positions.shape[1] - 1
-    if r.inputs.shape[1] != keep:
-        r = dataclasses.replace(r, inputs=r.inputs[:, :keep],
-                                heading_error=r.heading_error[:, :keep + 1])
+    keep = int(steps) // int(save_every) + 1   # the saved poses asked for
+    if r.positions.shape[1] != keep:
+        r = dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep],
+                                heading_error=r.heading_error[:, :keep],
+                                inputs=r.inputs[:, :keep - 1])
     return _user_poses(field, r)
 
 
