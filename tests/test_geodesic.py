@@ -262,3 +262,26 @@ def test_route_split_is_face_to_face_and_helps_the_u_trap():
     assert jf.build_field(env, plan="geodesic").n_cells == split.n_cells
     assert jf.build_field(env, plan="geodesic", routes=False).n_cells == cx.n_cells
     assert jf.build_field(env).n_cells == cx.n_cells
+
+
+def test_geodesic_field_rounds_corners_safe_stepping_can_pass():
+    """Where a cell's shortest paths bend at a corner past its exit face (often the
+    face's own end), the crossed face's vector aims at that corner's offset point,
+    not past the bend: aiming past it made the vector near-tangent to the face, and
+    trajectories slid along the face into the corner closer than safe stepping's
+    wall margin and halted there (2 of 100 starts on this box world at dt 0.01, 1 of
+    100 on the spiral with trapezoids at dt 0.02, before)."""
+    from maps import spiral
+    from test_nd import box_free, box_world, roomy_goal, sample
+
+    bounds, boxes = box_world(2)
+    cx = jf.decompose_boxes(bounds, boxes)
+    field = jf.build_field(cx, goal=roomy_goal(cx), plan="geodesic")
+    starts = sample(box_free(boxes, bounds), bounds, 100, 3)
+    r = jf.rollout(field, starts, dt=0.01, steps=3000)
+    assert np.asarray(r.reached).all() and not np.asarray(r.halted).any()
+    env = spiral(0)
+    field = jf.build_field(env, method="trapezoids", plan="geodesic")
+    r = jf.rollout(field, sample_free(env, 100, 1), dt=0.02, steps=3000)
+    assert np.asarray(r.reached).all() and not np.asarray(r.halted).any()
+    assert jf.certify(field).ok

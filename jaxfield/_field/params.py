@@ -8,7 +8,9 @@ Face fields (one constant vector per face slot, see `face_slots`):
 * `"geodesic"` (default): along the shortest path to the goal. On a face the
   plan crosses, the direction from the point where the exiting cell's shortest
   paths cross it to the attractor of the cell they enter (the goal in the goal
-  cell); on any other face, from its centroid to its own cell's attractor. Both
+  cell), or, where the two cells' paths head for different anchors (they bend
+  at a corner past the face), to the exiting cell's anchor moved off its corner
+  when that lies beyond the face; on any other face, from its centroid to its own cell's attractor. Both
   are admissible up to the margin (an attractor inside Proposition 2's set makes
   them satisfy Definition 3 weakly), then projected as below;
 * `"normal"`: perpendicular to the face - inward, outward on the exit face
@@ -290,8 +292,8 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     if family == "normal":
         return face_slots(cx, plan)[1]
     if family == "geodesic":
-        att, cross = geodesic_attractors(cx, plan, clearance=clearance)
-        return geodesic_face_vectors(cx, plan, att, cross, margin=margin)
+        return geodesic_face_vectors(cx, plan, *geodesic_attractors(cx, plan, clearance=clearance),
+                                     margin=margin)
     A, amask, v0, rows_of, shared = slot_constraints(cx, plan)
     S, d = v0.shape
     kind = "centroid" if family == "centroid" else "exit"
@@ -326,16 +328,19 @@ def _padded_faces(cx: CellComplex):
 def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05, offset: float = 0.002):
     """Attractors of the `"geodesic"` cell field and the points where each cell's
     shortest paths cross its exit face (host side, vectorised; see the module
-    docstring). Returns `(attractor (C, d), crossing (C, d))`; cells without an
-    anchor keep the exit centroid for both."""
+    docstring). Returns `(attractor (C, d), crossing (C, d), aim (C, d))`, `aim`
+    the point the cell's shortest paths head for (its anchor, moved `offset` off
+    the corner); cells without an anchor keep the exit centroid for all three."""
     if not 0 <= clearance < 0.5:
         raise ValueError(f"clearance must be in [0, 0.5), got {clearance}")
     geo, anchor = plan_anchors(cx, plan)
     att = default_attractors(cx, plan)
     cross = att.copy()
+    aim = att.copy()
+    aim[plan.goal_cell] = plan.goal
     cells = np.flatnonzero((plan.exit_face >= 0) & (anchor >= 0))
     if len(cells) == 0:
-        return att, cross
+        return att, cross, aim
     d = cx.dim
     rows, valid, N, O = _padded_faces(cx)
     N, O, valid = N[cells], O[cells], valid[cells]
@@ -392,15 +397,19 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05,
     # a hair beyond the exit face, so that rounding keeps p on its far side
     hair = 1e-6 * length
     p = p + np.maximum(oe + hair - np.einsum("md,md->m", ne, p), 0.0)[:, None] * ne
-    att[cells], cross[cells] = p, q
-    return att, cross
+    att[cells], cross[cells], aim[cells] = p, q, A
+    aim[plan.goal_cell] = plan.goal
+    return att, cross, aim
 
 
-def geodesic_face_vectors(cx: CellComplex, plan: Plan, attractor, crossing, *, margin: float = 0.05):
+def geodesic_face_vectors(cx: CellComplex, plan: Plan, attractor, crossing, aim=None, *,
+                          margin: float = 0.05):
     """Face vectors `(S, d)` of the `"geodesic"` face field (host side, vectorised):
     on a crossed face from the exiting cell's crossing point to the entered
-    cell's attractor, elsewhere from the face centroid to the cell's attractor
-    (the goal in the goal cell), made admissible with `margin`."""
+    cell's attractor - or, given `aim` (`geodesic_attractors`' third result) and
+    where the two cells head for different anchors, to the exiting cell's aim
+    point when it lies beyond the face - elsewhere from the face centroid to the
+    cell's attractor (the goal in the goal cell), made admissible with `margin`."""
     A, amask, v0, _, shared = slot_constraints(cx, plan)
     slot = face_slots(cx, plan)[0]
     S = len(v0)
@@ -415,6 +424,20 @@ def geodesic_face_vectors(cx: CellComplex, plan: Plan, attractor, crossing, *, m
     att[plan.goal_cell] = plan.goal
     base = np.where(shared[:, None], crossing[out_c], cx.face_centroids[r0])
     target = np.where(shared[:, None], att[in_c], att[c0])
+    if aim is not None:
+        # where the two cells' shortest paths head for different anchors (they
+        # bend at a corner past the face, often the face's own end), aim at the
+        # exiting cell's anchor, off its corner: the geodesic direction at the
+        # crossing point. Aiming past the bend at the entered cell's attractor
+        # made the face vector near-tangent to the face, and trajectories slid
+        # along the face into the corner, too close for safe stepping to pass.
+        aim = np.asarray(aim, dtype=np.float64)
+        toward = aim[out_c]
+        n_out = cx.face_normal[np.where(exits0, r0, r1)]
+        beyond = np.einsum("sd,sd->s", n_out, toward - base) > 0
+        bends = np.any(toward != aim[in_c], axis=1)
+        use = shared & beyond & bends & (out_c != plan.goal_cell)
+        target = np.where(use[:, None], toward, target)
     desired = target - base
     dead = ~plan.reachable[c0]
     desired[dead] = v0[dead]
