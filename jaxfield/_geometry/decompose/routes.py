@@ -304,11 +304,12 @@ def _cut(cells: _Cells, c, x, y, snap, goal, goal_keep, min_area):
     # no sliver, the goal kept away from the cut
     for k, (p1, p2) in out.items():
         for p in (p1, p2):
-            area = 0.5 * abs(float(np.sum(_cross(p, np.roll(p, -1, 0)))))
-            if area < min_area or len(p) < 3:
+            if len(p) < 3 or _area(p) < min_area:
                 return None
             e = np.roll(p, -1, 0) - p
-            if np.any(_cross(e, np.roll(e, -1, 0)) <= 1e-12 * float(np.max(np.abs(p))) ** 2):
+            # strictly convex corners, to rounding of the piece's own size (not of
+            # its coordinates: far from the origin that refused every cut)
+            if np.any(_cross(e, np.roll(e, -1, 0)) <= 1e-12 * float(np.ptp(p, axis=0).max()) ** 2):
                 return None
         if goal is not None and goal_inside(cells.cells[k], goal):
             for p in (p1, p2):
@@ -317,6 +318,12 @@ def _cut(cells: _Cells, c, x, y, snap, goal, goal_keep, min_area):
             if not (goal_inside(p1, goal) or goal_inside(p2, goal)):
                 return None  # the cut passes through the goal
     return out
+
+
+def _area(v):
+    """Area of polygon v, from its first vertex (exact far from the origin too)."""
+    v = v - v[0]
+    return 0.5 * abs(float(np.sum(_cross(v, np.roll(v, -1, 0)))))
 
 
 def goal_inside(v, g):
@@ -364,7 +371,7 @@ def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01
         touched = set()
         done = 0
         # the largest cells first
-        area = np.array([0.5 * abs(np.sum(_cross(v, np.roll(v, -1, 0)))) for v in cur.vertices])
+        area = np.array([_area(v) for v in cur.vertices])
         for c, ua, ub in sorted(chords, key=lambda t: -area[t[0]]):
             if c in touched:
                 continue
