@@ -186,15 +186,38 @@ def _geodesic_tree(cx: CellComplex, geo, g: int, reachable: np.ndarray, fallback
     pref[g] = -1
     pref[~reachable] = -1
     succ = _tree(cx, pref, votes, g, reachable)
-    anchor, share = _majority_anchors(cx, _exit_faces(cx, succ), g, cell, w, face, anc, len(geo.nodes))
+    exit_face = _exit_faces(cx, succ)
+    anchor, share = _majority_anchors(cx, exit_face, g, cell, w, face, anc, len(geo.nodes),
+                                      _anchor_ends_exit(cx, geo, exit_face, cell, anc))
     return succ, anchor, share, cost
 
 
-def _majority_anchors(cx, exit_face, g, cell, w, face, anc, n_nodes):
+def _anchor_ends_exit(cx, geo, exit_face, cell, anc):
+    """`(M,)` whether each sample's anchor is an end of its cell's exit face (2-D):
+    its shortest path then touches the exit face, whichever face at that corner
+    `path_exit_faces` labels it with (in a fan of thin cells around a corner the
+    label follows the turn, not the tree, and the repaired cells had no anchor)."""
+    out = np.zeros(len(cell), bool)
+    if cx.dim != 2 or not getattr(geo, "exact", False):
+        return out
+    e = exit_face[cell]
+    ok = (e >= 0) & (anc >= 0)
+    r = cx.face_start[cell[ok]] + e[ok]
+    A = geo.nodes[anc[ok]]
+    tol = 1e-9 * (float(np.ptp(cx.vertex, axis=0).max()) or 1.0)
+    near = lambda y: np.max(np.abs(A - y), axis=1) <= tol  # noqa: E731
+    out[ok] = near(cx.vertex[r]) | near(cx.vertex[cx._next_vertex[r]])
+    return out
+
+
+def _majority_anchors(cx, exit_face, g, cell, w, face, anc, n_nodes, ends=None):
     """Each cell's anchor: the weighted majority among its samples whose shortest
-    paths leave by its exit face (-1 where none does); and their area share."""
+    paths leave by its exit face, or whose anchor is an end of it (`ends`, from
+    `_anchor_ends_exit`); -1 where none does; and their area share."""
     C = cx.n_cells
     exits = (face == exit_face[cell]) & (face >= 0) & (anc >= 0)
+    if ends is not None:
+        exits |= ends
     key = cell[exits].astype(np.int64) * (n_nodes + 1) + anc[exits]
     uk, inv = np.unique(key, return_inverse=True)
     wk = np.bincount(inv, w[exits])
@@ -221,7 +244,8 @@ def plan_anchors(cx: CellComplex, plan: Plan):
     pts, cell, w = cell_samples(cx)
     _, anc = geo.query(pts, cell)
     face = path_exit_faces(geo, pts, cell, anc)
-    anchor, _ = _majority_anchors(cx, plan.exit_face, plan.goal_cell, cell, w, face, anc, len(geo.nodes))
+    anchor, _ = _majority_anchors(cx, plan.exit_face, plan.goal_cell, cell, w, face, anc, len(geo.nodes),
+                                  _anchor_ends_exit(cx, geo, plan.exit_face, cell, anc))
     anchor[~plan.reachable] = -1
     return geo, anchor
 

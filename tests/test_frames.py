@@ -51,6 +51,35 @@ def test_far_and_scaled_maps_give_the_same_trajectories_in_float32(office, offse
     assert dev < 1e-4
 
 
+@pytest.fixture(scope="module")
+def office_geodesic():
+    env = jf.example_environment("office")
+    field = jf.build_field(env, plan="geodesic")
+    starts = maps.sample_free(env, 40, seed=2)
+    r = jf.rollout(field, starts, dt=0.02, steps=3000)
+    return env, field, starts, np.asarray(r.positions, np.float64)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-3])
+def test_far_and_scaled_geodesic_fields_are_the_same(office_geodesic, scale):
+    """The geodesic field (route splits, plan votes, anchors) far from the origin:
+    the same cells, plan and anchors as at the origin, the same trajectories. Far
+    away, rounding of `face_offset - n . x` once moved anchors off the cells'
+    corners and the plan changed (8 of 40 trajectories 1-5 % of the diagonal off)."""
+    env0, field0, starts0, P0 = office_geodesic
+    env = moved(env0, OFFSET, scale)
+    field = jf.build_field(env, plan="geodesic")
+    assert field.n_cells == field0.n_cells
+    np.testing.assert_array_equal(field.info.plan.successor, field0.info.plan.successor)
+    np.testing.assert_array_equal(field.info.plan.anchor, field0.info.plan.anchor)
+    r = jf.rollout(field, starts0 * scale + OFFSET, dt=0.02 * scale, steps=3000)
+    P = np.asarray(r.positions, np.float64)
+    assert bool(np.asarray(r.reached).all())
+    diam = float(np.linalg.norm(np.ptp(np.asarray(env0.free.bounds).reshape(2, 2), axis=0)))
+    n = min(P.shape[1], P0.shape[1])
+    assert np.max(np.abs((P[:, :n] - OFFSET) / scale - P0[:, :n])) / diam < 1e-4
+
+
 def test_origin_survives_save_load_and_public_functions(office, tmp_path):
     env0, field0, starts0, _ = office
     env = moved(env0, OFFSET, 1.0)

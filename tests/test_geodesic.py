@@ -304,3 +304,15 @@ def test_route_split_far_from_the_origin_cuts_the_same_cells():
     assert far.n_cells == near.n_cells
     key = lambda vs: sorted(np.round(np.asarray(v), 5).tobytes() for v in vs)  # noqa: E731
     assert key(v - off for v in far.vertices) == key(near.vertices)
+
+
+def test_cells_whose_paths_end_at_an_exit_face_corner_keep_their_anchor():
+    """In a fan of thin cells around an obstacle corner (office: the door at (15,
+    6.9)), the shortest paths of each cell end at the shared corner, and
+    `path_exit_faces` labels them with the face the path turns to, which the
+    tree repair did not keep: those cells had no anchor (5 on the office map)
+    and aimed at their exit face's centroid, zig-zagging through the fan. A path
+    to an end of the exit face now counts as leaving by it."""
+    env = jf.example_environment("office")
+    plan = jf.build_field(env, plan="geodesic").info.plan
+    assert np.all(plan.anchor[plan.reachable] >= 0)

@@ -816,10 +816,14 @@ def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
     gs = np.cumsum(cnt) - cnt
     ii = np.repeat(np.arange(len(c)), cnt)
     fr = np.repeat(cx.face_start[c] - gs, cnt) + np.arange(ii.size)
-    n, o = cx.face_normal[fr], cx.face_offset[fr]
+    # offsets from each face's first vertex (a 2-D face row is its first
+    # vertex's row), not `face_offset - n . x`: far from the origin that
+    # difference of two large numbers moved t = 1 (the anchor at a corner of
+    # the cell) off the corner test below
+    n, y0 = cx.face_normal[fr], cx.vertex[fr]
     dirv = A[ii] - xa[ii]
     den = np.einsum("ij,ij->i", n, dirv)
-    num = o - np.einsum("ij,ij->i", n, xa[ii])
+    num = np.einsum("ij,ij->i", n, y0 - xa[ii])
     t = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.inf)
     interior = cx.face_neighbor[fr] >= 0
     scale = float(np.ptp(cx.vertex, axis=0).max()) or 1.0
@@ -837,7 +841,7 @@ def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
     res[ii[pick]] = face_cross
     # anchor on the cell's boundary (a corner): the face there the path turns to
     at_corner = tmin >= 1.0 - 1e-9
-    on = np.abs(np.einsum("ij,ij->i", n, A[ii]) - o) <= 1e-9 * scale
+    on = np.abs(np.einsum("ij,ij->i", n, A[ii] - y0)) <= 1e-9 * scale
     turn = np.einsum("ij,ij->i", n, q[ii])
     score2 = np.where(on & at_corner[ii], interior * 4.0 + turn / np.maximum(np.linalg.norm(q[ii], axis=1), 1e-300), -np.inf)
     s2 = np.maximum.reduceat(score2, gs)
