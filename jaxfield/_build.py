@@ -111,8 +111,7 @@ def build_field(
     geodesic attractors aim), `exit_point` (0.25, position along the exit face),
     `depth` (0.25 cell diameters beyond the exit face), `constant_distance` (100
     cell diameters). The near-shortest field is `build_field(env, plan="geodesic")`.
-    It is not yet the default: with safe stepping, 1-2 of 100 starts stall at a
-    corner on some maps (spiral with trapezoids; see issue 15's note).
+    It is not yet the default (what is left: docs/field.md, section 2).
 
     `routes`: split the cells whose shortest paths leave by different faces
     along the shortest-path map (`jaxfield._geometry.decompose.routes`) before
