@@ -304,9 +304,19 @@ def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
     n_rows = q.shape[0]
     levels = jnp.asarray(refine, jnp.int32)
 
+    # the substeps of the attempt before each level (1, 8, 64)
+    prev = jnp.asarray((1,) + tuple(refine[:-1]), q.dtype) if refine else None
+
     def level(i, state):
         q1, c1, u, e1 = state
-        grew = active & jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + tol)
+        tol_i = tol
+        if q.dtype == jnp.float32:
+            # n float32 substeps round the heading n times: a growth below that
+            # (16 ulps of theta per substep) is rounding, which more substeps do
+            # not remove; without this allowance the 512-substep level ran on most
+            # steps of rows far from the goal (|e| ~ 1e-3), for nothing
+            tol_i = tol + 16.0 * prev[i] * jnp.finfo(q.dtype).eps * (1.0 + jnp.abs(q[:, 2]))
+        grew = active & jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + tol_i)
         redo = lambda qq, cc, nn, uu: _substeps(geom, params, model, qq, cc, dt, nn,  # noqa: E731
                                                 levels[i], uu)
         return on_subset(grew, redo, (q, c, noise, u), (q1, c1, u, e1),
