@@ -10,9 +10,10 @@ Face fields (one constant vector per face slot, see `face_slots`):
   paths cross it to the attractor of the cell they enter (the goal in the goal
   cell), or, where the two cells' paths head for different anchors (they bend
   at a corner past the face), to the exiting cell's anchor moved off its corner
-  when that lies beyond the face; on any other face, from its centroid to its own cell's attractor. Both
-  are admissible up to the margin (an attractor inside Proposition 2's set makes
-  them satisfy Definition 3 weakly), then projected as below;
+  when that lies beyond the face; on any other face, from its centroid to its
+  own cell's attractor. Both are admissible up to the margin (an attractor
+  inside Proposition 2's set makes them satisfy Definition 3 weakly), then
+  projected as below;
 * `"normal"`: perpendicular to the face - inward, outward on the exit face
   (the paper's default until the geodesic plan; admissible by construction);
 * `"toward-exit"`: aim from the face's centroid at the cell's exit-face centroid
@@ -398,7 +399,6 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05,
     hair = 1e-6 * length
     p = p + np.maximum(oe + hair - np.einsum("md,md->m", ne, p), 0.0)[:, None] * ne
     att[cells], cross[cells], aim[cells] = p, q, A
-    aim[plan.goal_cell] = plan.goal
     return att, cross, aim
 
 
