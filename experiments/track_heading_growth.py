@@ -17,25 +17,24 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
-import shapely
 
 import jaxfield as jf
 from jaxfield import nonholonomic as nh
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from maps import sample_free  # noqa: E402
 
-def poses_on(free, n, seed=2):
-    rng = np.random.default_rng(seed)
-    minx, miny, maxx, maxy = free.bounds
-    pts = []
-    while len(pts) < n:
-        p = rng.uniform([minx, miny], [maxx, maxy])
-        if free.contains(shapely.Point(p)):
-            pts.append(p)
-    return np.c_[np.array(pts), rng.uniform(-np.pi, np.pi, n)]
+
+def poses_on(env, n, seed=2):
+    """n poses uniform in the free space with uniform headings (as wheeled_targets.py)."""
+    pts = sample_free(env, n, seed=seed + 1, margin=1e-4)
+    return np.c_[pts, np.random.default_rng(seed).uniform(-np.pi, np.pi, n)]
 
 
 def growth(field, poses, robot, steps):
@@ -55,7 +54,7 @@ def growth(field, poses, robot, steps):
         where.append((float(np.linalg.norm(P[i, j + 1, :2] - goal)), float(abs(u[i, min(j, u.shape[1] - 1), 0]))))
     worst = np.array(worst)
     big = [w for w, g in zip(where, worst) if g > 1e-2]
-    return r, dict(
+    return dict(
         reached=int(np.asarray(r.reached).sum()), of=len(poses),
         growth_quantiles={q: float(np.quantile(worst, q)) for q in (0.5, 0.9, 1.0)},
         rows_above_1e_3=int((worst > 1e-3).sum()), rows_above_1e_2=int((worst > 1e-2).sum()),
@@ -72,10 +71,10 @@ def main(argv=None):
     env = jf.example_environment("office")
     robot = nh.Unicycle(v_max=1.0, omega_max=4.0)
     ei = env.inflate(robot.inflation)
-    poses = poses_on(ei.free, a.poses)
+    poses = poses_on(ei, a.poses)
     out = dict(poses=a.poses, steps=a.steps)
     field = jf.build_field(ei)
-    _, out["float32"] = growth(field, poses, robot, a.steps)
+    out["float32"] = growth(field, poses, robot, a.steps)
     for key in ("first_track_s", "steady_track_s"):  # save_every=10 compiles once
         t = time.perf_counter()
         r = nh.track(field, poses, robot, dt=0.02, steps=a.steps, save_every=10)
@@ -83,7 +82,7 @@ def main(argv=None):
         out["float32"][key] = round(time.perf_counter() - t, 2)
     with jax.enable_x64(True):
         field64 = jf.build_field(ei)
-        _, out["float64"] = growth(field64, poses, robot, a.steps)
+        out["float64"] = growth(field64, poses, robot, a.steps)
     print(json.dumps(out))
 
 

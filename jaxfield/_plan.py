@@ -175,7 +175,6 @@ def _geodesic_tree(cx: CellComplex, geo, g: int, reachable: np.ndarray, fallback
     good &= reachable[np.maximum(cx.face_neighbor[rows], 0)]
     E = len(cx.face_offset)
     votes = np.bincount(rows[good], w[good], minlength=E)
-    total = np.bincount(cell, w, minlength=C)
     # the best-voted face of each cell (face rows are grouped by cell)
     best_vote = np.maximum.reduceat(votes, cx.face_start[:-1])
     is_best = (votes == best_vote[cx.face_cell]) & (votes > 0)
@@ -210,14 +209,12 @@ def _anchor_ends_exit(cx, geo, exit_face, cell, anc):
     return out
 
 
-def _majority_anchors(cx, exit_face, g, cell, w, face, anc, n_nodes, ends=None):
+def _majority_anchors(cx, exit_face, g, cell, w, face, anc, n_nodes, ends):
     """Each cell's anchor: the weighted majority among its samples whose shortest
     paths leave by its exit face, or whose anchor is an end of it (`ends`, from
     `_anchor_ends_exit`); -1 where none does; and their area share."""
     C = cx.n_cells
-    exits = (face == exit_face[cell]) & (face >= 0) & (anc >= 0)
-    if ends is not None:
-        exits |= ends
+    exits = ((face == exit_face[cell]) & (face >= 0) & (anc >= 0)) | ends
     key = cell[exits].astype(np.int64) * (n_nodes + 1) + anc[exits]
     uk, inv = np.unique(key, return_inverse=True)
     wk = np.bincount(inv, w[exits])

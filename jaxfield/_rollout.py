@@ -483,10 +483,15 @@ def step_plan(steps: int, save_every: int, stop_when_done: bool, summary_only: b
     return cap * save_every, jnp.asarray(n, jnp.int32)
 
 
+def kept_states(steps: int, save_every: int, summary_only: bool = False) -> int:
+    """How many saved states a rollout of `steps` returns (the start included)."""
+    return 2 if summary_only else steps // save_every + 1
+
+
 def trim(r, steps: int, save_every: int, summary_only: bool):
-    """The first `steps // save_every + 1` saved states of a rollout run with a
-    bucketed buffer (`step_plan`): what the user asked for."""
-    keep = 2 if summary_only else steps // save_every + 1
+    """The first `kept_states` saved states of a rollout run with a bucketed buffer
+    (`step_plan`): what the user asked for."""
+    keep = kept_states(steps, save_every, summary_only)
     if r.positions.shape[1] == keep:
         return r
     return dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep])

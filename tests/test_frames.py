@@ -22,13 +22,22 @@ def moved(env, offset, scale):
     return jf.Environment(free, np.asarray(env.goal) * scale + offset, None)
 
 
-@pytest.fixture(scope="module")
-def office():
+def _office_run(**build):
+    """The office map, its field, 40 starts and their trajectories at the origin."""
     env = jf.example_environment("office")
-    field = jf.build_field(env)
+    field = jf.build_field(env, **build)
     starts = maps.sample_free(env, 40, seed=2)
     r = jf.rollout(field, starts, dt=0.02, steps=3000)
     return env, field, starts, np.asarray(r.positions, np.float64)
+
+
+def _diameter(env):
+    return float(np.linalg.norm(np.ptp(np.asarray(env.free.bounds).reshape(2, 2), axis=0)))
+
+
+@pytest.fixture(scope="module")
+def office():
+    return _office_run()
 
 
 @pytest.mark.parametrize("offset,scale", [(OFFSET, 1.0), (OFFSET, 1e-3), (OFFSET, 1e3),
@@ -39,7 +48,7 @@ def test_far_and_scaled_maps_give_the_same_trajectories_in_float32(office, offse
     field = jf.build_field(env)
     assert field.dtype == np.float32
     assert jf.certify(field).ok
-    diam = float(np.linalg.norm(np.ptp(np.asarray(env0.free.bounds).reshape(2, 2), axis=0)))
+    diam = _diameter(env0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")   # float64 NumPy starts: no precision warning
         r = jf.rollout(field, starts0 * scale + offset, dt=0.02 * scale, steps=3000)
@@ -53,11 +62,7 @@ def test_far_and_scaled_maps_give_the_same_trajectories_in_float32(office, offse
 
 @pytest.fixture(scope="module")
 def office_geodesic():
-    env = jf.example_environment("office")
-    field = jf.build_field(env, plan="geodesic")
-    starts = maps.sample_free(env, 40, seed=2)
-    r = jf.rollout(field, starts, dt=0.02, steps=3000)
-    return env, field, starts, np.asarray(r.positions, np.float64)
+    return _office_run(plan="geodesic")
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-3])
@@ -75,9 +80,8 @@ def test_far_and_scaled_geodesic_fields_are_the_same(office_geodesic, scale):
     r = jf.rollout(field, starts0 * scale + OFFSET, dt=0.02 * scale, steps=3000)
     P = np.asarray(r.positions, np.float64)
     assert bool(np.asarray(r.reached).all())
-    diam = float(np.linalg.norm(np.ptp(np.asarray(env0.free.bounds).reshape(2, 2), axis=0)))
     n = min(P.shape[1], P0.shape[1])
-    assert np.max(np.abs((P[:, :n] - OFFSET) / scale - P0[:, :n])) / diam < 1e-4
+    assert np.max(np.abs((P[:, :n] - OFFSET) / scale - P0[:, :n])) / _diameter(env0) < 1e-4
 
 
 def test_origin_survives_save_load_and_public_functions(office, tmp_path):

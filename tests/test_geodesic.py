@@ -291,19 +291,18 @@ def test_route_split_far_from_the_origin_cuts_the_same_cells():
     """The cut's convexity test scaled its rounding allowance with the coordinates,
     not with the piece: 5e6 m from the origin it refused every cut (61 cells, not
     64 on the office map)."""
-    from shapely import affinity
+    from test_frames import OFFSET, moved
 
     from jaxfield._geometry.decompose.routes import split_routes
 
     env = jf.example_environment("office")
     near = split_routes(jf.decompose(env), env.goal)
-    off = np.array([5e5, 5e6])
-    moved = jf.Environment(affinity.translate(env.free, *off), np.asarray(env.goal) + off, None)
-    far = split_routes(jf.decompose(moved), moved.goal)
+    env_far = moved(env, OFFSET, 1.0)
+    far = split_routes(jf.decompose(env_far), env_far.goal)
     assert near.n_cells > jf.decompose(env).n_cells
     assert far.n_cells == near.n_cells
     key = lambda vs: sorted(np.round(np.asarray(v), 5).tobytes() for v in vs)  # noqa: E731
-    assert key(v - off for v in far.vertices) == key(near.vertices)
+    assert key(v - OFFSET for v in far.vertices) == key(near.vertices)
 
 
 def test_cells_whose_paths_end_at_an_exit_face_corner_keep_their_anchor():

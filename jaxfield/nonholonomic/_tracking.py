@@ -57,7 +57,7 @@ from .._errors import JaxfieldError, StartError
 from .._field.kernel import vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
-from .._rollout import Rollout, _track, step_plan
+from .._rollout import Rollout, _track, kept_states, step_plan
 
 __all__ = [
     "Unicycle",
@@ -471,7 +471,7 @@ def track(
                    jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed), limit,
                    model=model, steps=cap, save_every=int(save_every),
                    refine=tuple(int(n) for n in refine))
-    keep = int(steps) // int(save_every) + 1   # the saved poses asked for
+    keep = kept_states(int(steps), int(save_every))   # the saved poses asked for
     if r.positions.shape[1] != keep:
         r = dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep],
                                 heading_error=r.heading_error[:, :keep],
