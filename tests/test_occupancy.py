@@ -377,6 +377,24 @@ def test_corner_touching_grid_is_valid_and_certifies(touching):
     assert cert.ok, cert.summary()
 
 
+def test_corner_touching_cut_adds_no_reflex_vertex(touching):
+    # the cut at a touch point chamfers the free quadrants' corners (two convex
+    # vertices each); a square notch would leave a reflex vertex a hair off the
+    # grid there, which the decomposition must then resolve with sliver cells
+    _, env, _, _, _ = touching
+    res = env.grid.resolution
+    free = shapely.orient_polygons(env.free, exterior_cw=False)   # free space on the left
+    n_reflex = 0
+    for ring in [free.exterior, *free.interiors]:
+        p = np.asarray(ring.coords)[:-1]
+        a, b = p - np.roll(p, 1, axis=0), np.roll(p, -1, axis=0) - p
+        reflex = p[a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] < 0]
+        n_reflex += len(reflex)
+        u = reflex / res                                          # grid units, origin 0
+        np.testing.assert_allclose(u, np.round(u), atol=1e-9, err_msg="reflex vertex off the grid")
+    assert n_reflex > 0
+
+
 def test_corner_touching_rollouts_reach_goal_and_stay_free(touching):
     _, env, _, starts, r = touching
     assert env.contains(starts).all()

@@ -43,7 +43,7 @@ __all__ = ["Environment", "load_environment", "example_environment"]
 TOL_REL = 1e-9
 #: Relative area below which a component (or hole) is a sliver: `AREA_REL * diameter**2`.
 AREA_REL = 1e-12
-#: Half size, relative to the diameter, of the square cut out where two rings touch.
+#: Half diagonal, relative to the diameter, of the diamond cut out where two rings touch.
 NOTCH_REL = 1e-6
 #: Shortest edge, relative to the diameter, that the field can represent: about one
 #: float32 ulp of the map's coordinates (measured from its centre); the direction
@@ -365,14 +365,18 @@ def _clean(geom: Any, diameter: float) -> Polygon | MultiPolygon:
         out = shapely.union_all(_polygons(out))
     # Rings that touch at a point (a hole touching the exterior or another hole, two
     # components sharing a vertex) are valid for shapely but make a triangulation
-    # degenerate. Cut a tiny square around each touch point out of the free space:
-    # the rings merge into one simple ring and the free space only shrinks.
+    # degenerate. Cut a tiny diamond around each touch point out of the free space:
+    # the rings merge into one simple ring and the free space only shrinks. A diamond,
+    # not a square: on grid maps the free quadrants at a touch point then lose their
+    # corner to a chamfer (two convex vertices) instead of a reflex notch vertex,
+    # which a convex decomposition can only resolve with sliver cells.
     for _ in range(8):
         touches = _touch_points(_polygons(out), tol)
         if not touches:
             break
         h = NOTCH_REL * diameter
-        cuts = shapely.union_all([shapely.box(x - h, y - h, x + h, y + h) for x, y in touches])
+        cuts = shapely.union_all(
+            [shapely.Polygon([(x + h, y), (x, y + h), (x - h, y), (x, y - h)]) for x, y in touches])
         out = out.difference(cuts)
         out = shapely.remove_repeated_points(out, tol)
     polys = [p for p in _polygons(out) if p.area >= min_area]
@@ -448,7 +452,7 @@ class Environment:
     are removed, and so are vertices closer than `tol` to the chord of their two
     neighbours (straight or nearly straight angles); components and holes of area below
     `1e-12 * diameter**2` are dropped; where two rings touch at a point (a hole touching
-    the exterior or another hole, components sharing a vertex), a square of half size
+    the exterior or another hole, components sharing a vertex), a diamond of half diagonal
     `1e-6 * diameter` around the point is removed from the free space so that every
     ring is simple and disjoint from the others (the free space only shrinks there).
     Exteriors are oriented counter-clockwise, holes clockwise. The result is valid.

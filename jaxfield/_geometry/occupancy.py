@@ -22,8 +22,8 @@ exact in floating point; with a non-zero yaw every edge is pulled in by
 `4e-9 * diameter` so that rounding in the rotation cannot break it.
 Boundary edges are merged into maximal straight runs (no vertex in the middle of
 a straight edge) and GEOS polygonizes the runs. Cells that touch only at a corner
-are not connected (4-connectivity); the environment's cleaning cuts a tiny notch
-at each such point.
+are not connected (4-connectivity); the environment's cleaning cuts a tiny diamond
+out at each such point (a chamfer of each free corner there, no reflex vertex).
 """
 
 from __future__ import annotations
