@@ -241,6 +241,17 @@ def spiral(seed: int = 0, turns: int = 2) -> Environment:
     return env.with_starts(cand[:6])
 
 
+def random_grid(seed: int = 0, n: int = 64) -> Environment:
+    """An n x n occupancy grid (resolution 1, origin 0) of random blocked cells
+    (18 %, many touching only at corners), the goal at the top right; the 4 x 4
+    corners at the goal and opposite it are free."""
+    rng = np.random.default_rng(seed)
+    occ = rng.random((n, n)) < 0.18
+    occ[:4, -4:] = occ[-4:, :4] = False
+    return Environment.from_occupancy(occ, resolution=1.0, origin=(0.0, 0.0, 0.0),
+                                      goal=(n - 2.0, n - 2.0))
+
+
 ALL_MAPS = {
     "rooms": rooms_with_doors,
     "maze": maze,

@@ -11,7 +11,7 @@ from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon, box
 
 import jaxfield as jf
-from maps import sample_free, u_trap
+from maps import random_grid, sample_free, u_trap
 
 
 def brute_force(free, goal, points):
@@ -240,6 +240,25 @@ def test_geodesic_field_certifies_and_is_short():
         length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
     shortest = jf.geodesic(env).distance(starts)
     assert np.median(np.array(length) / shortest) <= 1.05
+
+
+def test_geodesic_field_is_short_on_a_random_occupancy_grid():
+    """A 64 x 64 grid map: the cells whose paths part ways are small against the
+    map, and the route cuts they need were all refused while the cut floor was
+    1e-4 of the bounding box (0.41 grid cells here: median 1.050, max 1.142 over
+    these starts); the floor is now 1e-6. Also safe: every state in the free space."""
+    env = random_grid(0, 64)
+    field = jf.build_field(env, plan="geodesic")
+    starts = sample_free(env, 16, 0)
+    r = jf.rollout(field, starts, dt=0.05, steps=4000)
+    assert np.asarray(r.reached).all()
+    length = []
+    for p in np.asarray(r.positions, np.float64):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        assert shapely.intersects_xy(env.free, p[:, 0], p[:, 1]).all()
+        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
+    ratio = np.array(length) / jf.geodesic(env).distance(starts)
+    assert np.median(ratio) <= 1.04 and ratio.max() <= 1.10, (np.median(ratio), ratio.max())
 
 
 def test_route_split_is_face_to_face_and_helps_the_u_trap():

@@ -337,7 +337,7 @@ def _clearance(v, g):
 
 
 def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01, snap: float = 0.1,
-                 samples_per_edge: int = 8, min_area: float = 1e-4, method: str | None = None,
+                 samples_per_edge: int = 8, min_area: float = 1e-6, method: str | None = None,
                  return_geodesic: bool = False):
     """A 2-D complex whose cells are split where their shortest paths part ways
     (host side; see the module docstring).
@@ -346,7 +346,8 @@ def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01
     another face than the majority would, forced through the majority face, add
     more than this fraction of the cell's (area-weighted) mean distance to the goal. `snap`: chord ends within this fraction of an edge's
     length from a vertex are moved onto it. `min_area`: no piece smaller than
-    this fraction of the map's bounding-box area. Returns a new `CellComplex`
+    this fraction of the map's bounding-box area (1e-6: on a 64 x 64 grid map the
+    cuts that matter make pieces of a tenth of a grid cell, and 1e-4 refused them all). Returns a new `CellComplex`
     (the input when nothing is split); with `return_geodesic`, also the
     `Geodesic` of the returned complex when the last round computed it (else None).
     """
