@@ -33,15 +33,6 @@ import jaxfield as jf  # noqa: E402
 import maps  # noqa: E402
 
 
-def grid64(seed: int = 0) -> jf.Environment:
-    """A 64 x 64 occupancy grid of random blocks (cells touching at corners)."""
-    rng = np.random.default_rng(seed)
-    occ = rng.random((64, 64)) < 0.18
-    occ[:4, -4:] = occ[-4:, :4] = False   # the goal (top right) and the opposite corner free
-    env = jf.Environment.from_occupancy(occ, resolution=1.0, origin=(0.0, 0.0, 0.0), goal=(62.0, 62.0))
-    return env
-
-
 MAPS = {
     "office": lambda: jf.example_environment("office"),
     "rooms": lambda: maps.rooms_with_doors(0),
@@ -50,7 +41,7 @@ MAPS = {
     "clutter400": lambda: maps.random_clutter(0, 400),
     "u_trap": maps.u_trap,
     "spiral": lambda: maps.spiral(0),
-    "grid64": grid64,
+    "grid64": lambda: maps.random_grid(0, 64),
 }
 
 CONFIGS = {
