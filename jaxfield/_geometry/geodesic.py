@@ -615,8 +615,11 @@ def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
         if len(kid):
             ik = ii[kid]
             nb_ = np.sqrt(bx[kid] ** 2 + by[kid] ** 2)
-            Ax, Ay = ax[kid] / na[kid], ay[kid] / na[kid]
-            Bx, By = bx[kid] / nb_, by[kid] / nb_
+            # a face end at the root itself (zero length) gives NaN: both tests
+            # below are then False and the ray keeps its own bound
+            with np.errstate(invalid="ignore", divide="ignore"):
+                Ax, Ay = ax[kid] / na[kid], ay[kid] / na[kid]
+                Bx, By = bx[kid] / nb_, by[kid] / nb_
             rx_, ry_, lx_, ly_ = Rx[kid], Ry[kid], Lx[kid], Ly[kid]
             useA = rx_ * Ay - ry_ * Ax > 0
             nRx, nRy = np.where(useA, Ax, rx_), np.where(useA, Ay, ry_)
