@@ -790,9 +790,10 @@ def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
     leaves the cell, -1 where it has none (no anchor, or the goal's cell).
 
     2-D: the face the segment to the anchor crosses; where the anchor is a
-    corner of the cell, the face at that corner that the path turns towards
-    (the one whose outward normal best matches the direction from the anchor
-    to its parent). Face points: the face that holds the anchor.
+    corner of the cell, the face at that corner on the side the path turns
+    towards (away from the obstacle at the corner; ties: the outward normal that
+    best matches the direction from the anchor to its parent). Face points: the
+    face that holds the anchor.
     """
     cx = geo.complex
     x = np.asarray(points, dtype=np.float64)
@@ -842,11 +843,25 @@ def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
     face_cross = cx.face_local[fr[pick]]
     res = np.full(len(c), -1, dtype=np.int64)
     res[ii[pick]] = face_cross
-    # anchor on the cell's boundary (a corner): the face there the path turns to
+    # anchor on the cell's boundary (a corner): the face there the path turns to.
+    # From the cell's wedge at the corner the path turns to its next leg the way
+    # that does not cross the obstacle (opposite the corner's free-angle bisector):
+    # turning counter-clockwise it leaves by the face that ends at the corner, else
+    # by the one that starts there. The best-matching normal alone picked the
+    # other face in a thin fan cell whose wedge points away from the next leg, and
+    # two such cells preferred each other (a cycle the plan had to break)
     at_corner = tmin >= 1.0 - 1e-9
     on = np.abs(np.einsum("ij,ij->i", n, A[ii] - y0)) <= 1e-9 * scale
     turn = np.einsum("ij,ij->i", n, q[ii])
-    score2 = np.where(on & at_corner[ii], interior * 4.0 + turn / np.maximum(np.linalg.norm(q[ii], axis=1), 1e-300), -np.inf)
+    m_ = cx.centroids[c] - A
+    ob = -geo.node_bisector[anchors[ok]]
+    ang = lambda v: np.mod(np.arctan2(_cross(m_, v), np.einsum("ij,ij->i", m_, v)), 2 * np.pi)  # noqa: E731
+    ccw = ang(ob) > ang(q)
+    usable = (par >= 0) & np.any(ob != 0, axis=1)
+    ends_here = np.max(np.abs(cx.vertex[cx._next_vertex[fr]] - A[ii]), axis=1) <= 1e-9 * scale
+    side = usable[ii] & (ends_here == ccw[ii])
+    score2 = np.where(on & at_corner[ii], interior * 4.0 + side * 2.0
+                      + turn / np.maximum(np.linalg.norm(q[ii], axis=1), 1e-300), -np.inf)
     s2 = np.maximum.reduceat(score2, gs)
     pick2 = np.flatnonzero(np.isfinite(score2) & (score2 == s2[ii]))
     if len(pick2):
