@@ -261,6 +261,50 @@ def test_geodesic_field_is_short_on_a_random_occupancy_grid():
     assert np.median(ratio) <= 1.04 and ratio.max() <= 1.10, (np.median(ratio), ratio.max())
 
 
+@pytest.fixture(scope="module")
+def office_geodesic():
+    env = jf.example_environment("office")
+    return env, jf.build_field(env, plan="geodesic")
+
+
+def test_geodesic_field_is_short_behind_a_door_and_along_a_wall(office_geodesic):
+    """Office: below the door at (15-16, 6.9) one cell held starts whose paths pass
+    the door's left jamb, its right jamb, or see through it; along the top wall a
+    cell's anchor (the goal) was out of reach of its attractor (the wall at y = 11.2
+    runs on from its exit face). One attractor each made these paths 1.21-1.37 x the
+    shortest; cells split between their anchors bring them within 3 %."""
+    env, field = office_geodesic
+    starts = np.array([[16.1, 11.56], [16.8, 6.11], [17.53, 5.66], [16.55, 4.91], [16.71, 3.38]])
+    r = jf.rollout(field, starts, dt=0.06, steps=3000)
+    assert np.asarray(r.reached).all()
+    length = []
+    for p in np.asarray(r.positions, np.float64):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
+    ratio = np.array(length) / jf.geodesic_distance(field, starts)
+    assert ratio.max() <= 1.03, ratio
+    assert jf.certify(field).ok
+
+
+def test_geodesic_plan_follows_every_cells_majority_vote(office_geodesic):
+    """The cells' preferred exits (the face most of each cell's shortest paths leave
+    by) form a tree without repair. In a thin fan cell at a corner anchor the exit
+    was the corner face whose normal best matched the next leg, which can point
+    back to the wall side: two fan cells at the door's jamb preferred each other,
+    and breaking that cycle re-routed the corridor through another door."""
+    from jaxfield._geometry.geodesic import cell_samples, path_exit_faces
+
+    _, field = office_geodesic
+    cx, plan = field.info.complex, field.info.plan
+    geo = plan.geodesic
+    pts, cell, w = cell_samples(cx)
+    face = path_exit_faces(geo, pts, cell, geo.query(pts, cell)[1])
+    for c in np.flatnonzero(plan.exit_face >= 0):
+        m = (cell == c) & (face >= 0)
+        votes = np.bincount(face[m], w[m], minlength=len(cx.normals[c]))
+        assert plan.exit_face[c] == np.argmax(votes), (c, votes)
+
+
 def test_route_split_is_face_to_face_and_helps_the_u_trap():
     from jaxfield._geometry.decompose.routes import split_routes
 

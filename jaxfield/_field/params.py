@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._geometry.complex import CellComplex
+from .._geometry.complex import CellComplex, padded_faces
 from .pack import pad_rows, shift, to_device
 from .._plan import Plan, plan_anchors
 from .types import CELL_CONSTANT, CELL_INTERMEDIATE
@@ -314,18 +314,6 @@ def face_vectors(cx: CellComplex, plan: Plan, family: str = "normal", *, margin:
     return admissible(_unit(desired), A, amask, v0, margin)
 
 
-def _padded_faces(cx: CellComplex):
-    """`(rows (C, F), valid (C, F), normals (C, F, d), offsets (C, F))` of the cells'
-    faces, padded (offset +inf, normal 0)."""
-    cnt = cx.face_counts
-    k = np.arange(int(cnt.max()))
-    valid = k[None, :] < cnt[:, None]
-    rows = np.where(valid, cx.face_start[:-1, None] + k[None, :], 0)
-    N = np.where(valid[..., None], cx.face_normal[rows], 0.0)
-    O = np.where(valid, cx.face_offset[rows], np.inf)
-    return rows, valid, N, O
-
-
 def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05, offset: float = 0.002):
     """Attractors of the `"geodesic"` cell field and the points where each cell's
     shortest paths cross its exit face (host side, vectorised; see the module
@@ -343,7 +331,7 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05,
     if len(cells) == 0:
         return att, cross, aim
     d = cx.dim
-    rows, valid, N, O = _padded_faces(cx)
+    rows, valid, N, O = padded_faces(cx)
     N, O, valid = N[cells], O[cells], valid[cells]
     e = plan.exit_face[cells]
     m = np.arange(len(cells))

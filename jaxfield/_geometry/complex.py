@@ -347,3 +347,15 @@ class _FaceVertexTable:
 
     def __iter__(self):
         return (self[c] for c in range(len(self)))
+
+
+def padded_faces(cx: CellComplex):
+    """`(rows (C, F), valid (C, F), normals (C, F, d), offsets (C, F))` of the cells'
+    faces, padded (offset +inf, normal 0)."""
+    cnt = cx.face_counts
+    k = np.arange(int(cnt.max()))
+    valid = k[None, :] < cnt[:, None]
+    rows = np.where(valid, cx.face_start[:-1, None] + k[None, :], 0)
+    N = np.where(valid[..., None], cx.face_normal[rows], 0.0)
+    O = np.where(valid, cx.face_offset[rows], np.inf)
+    return rows, valid, N, O

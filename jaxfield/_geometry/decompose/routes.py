@@ -18,6 +18,15 @@ that approximates that boundary:
   within `snap` of an edge's length from a vertex is moved onto it;
 * a cut that would come too close to the goal, or leave a sliver, is dropped.
 
+A cell whose shortest paths all leave by one face can still need two fields:
+its part behind a door jamb and its part that sees past it head for different
+anchors, or the anchor lies where the cell's other faces do not let an
+attractor reach (a wall collinear with the exit face). Such cells (the extra
+length of flowing to one attractor is large) are cut the same way with the
+samples labelled by their anchor; the boundary between two anchors where one is
+the other's parent is the straight extension of the path's last leg, so the
+chord is exact there.
+
 Near such a boundary both routes have about the same length, so a straight
 chord costs little where it deviates from the curved boundary. Rounds repeat
 with the new cells' votes. Every cut splits convex cells into convex cells.
@@ -27,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..complex import CellComplex
+from ..complex import CellComplex, padded_faces
 from ..geodesic import cell_samples, geodesic, path_exit_faces
 
 __all__ = ["split_routes"]
@@ -41,11 +50,15 @@ def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _shares(cx: CellComplex, geo, goal_cell: int, excess: float):
+def _shares(cx: CellComplex, geo, goal_cell: int, excess: float, funnel: float = np.inf):
     """Each cell's majority exit face (local index) and whether to split it: the
     area of the cell whose shortest paths leave by another face, weighted by
     how much longer they become when forced through the majority face (the best
-    of 9 points on it), exceeds `excess` of the cell's mean distance."""
+    of 9 points on it), exceeds `excess` of the cell's mean distance. Also each
+    cell's majority anchor and whether to split it between its anchors: the
+    extra length of flowing to one attractor (`_funnel`) exceeds `funnel` of the
+    cell's mean distance, and no face split is due. Returns `(major, split,
+    anchor, split_anchor)`."""
     pts, cell, w = cell_samples(cx)
     dist, anc = geo.query(pts, cell)
     face = path_exit_faces(geo, pts, cell, anc)
@@ -62,8 +75,12 @@ def _shares(cx: CellComplex, geo, goal_cell: int, excess: float):
     share[goal_cell] = 1.0
     cand = np.flatnonzero((share < 1.0 - 1e-9) & (major >= 0))
     split = np.zeros(cx.n_cells, bool)
+    mean_d = np.bincount(cell, w * np.where(np.isfinite(dist), dist, 0.0), minlength=cx.n_cells)
+    amaj, f_extra = _funnel(cx, geo, major, goal_cell, pts, cell, w, dist, anc, face)
+    by_anchor = f_extra > funnel * np.maximum(mean_d, 1e-300)
+    by_anchor[goal_cell] = False
     if len(cand) == 0:
-        return major, split
+        return major, split, amaj, by_anchor
     # the majority face of each candidate, 9 points on it, their distances
     r = cx.face_start[cand] + major[cand]
     a, b = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
@@ -77,10 +94,71 @@ def _shares(cx: CellComplex, geo, goal_cell: int, excess: float):
     k = pos[cell[sel]]
     forced = np.min(np.linalg.norm(pts[sel, None, :] - fy[k], axis=2) + dy[k], axis=1)
     extra = np.bincount(cell[sel], w[sel] * np.maximum(forced - dist[sel], 0.0), minlength=cx.n_cells)
-    mean_d = np.bincount(cell, w * np.where(np.isfinite(dist), dist, 0.0), minlength=cx.n_cells)
     split = extra > excess * np.maximum(mean_d, 1e-300)
     split[goal_cell] = False
-    return major, split
+    return major, split, amaj, by_anchor & ~split
+
+
+def _funnel(cx: CellComplex, geo, major, goal_cell: int, pts, cell, w, dist, anc, face,
+            clearance: float = 0.05):
+    """Each cell's majority anchor (among the samples that leave by its majority
+    face) and the area-weighted extra length, over the cell's samples, of flowing
+    to one attractor: where the segment from the centroid to that anchor crosses
+    the majority face (kept `clearance` face lengths off its ends), moved towards
+    the anchor as far as the cell's other faces allow - the geodesic cell field's
+    attractor without its offsets. Large where one attractor cannot serve the cell:
+    several anchors behind one exit face, or an anchor that the other faces'
+    half-planes put out of reach (Proposition 2's admissible set)."""
+    C, nn = cx.n_cells, len(geo.nodes)
+    amaj = np.full(C, -1, dtype=np.int64)
+    extra = np.zeros(C)
+    good = (anc >= 0) & (face >= 0) & (face == major[cell])
+    if not good.any():
+        return amaj, extra
+    key, inv = np.unique(cell[good] * nn + anc[good], return_inverse=True)
+    wk = np.bincount(inv, w[good])
+    kc = key // nn
+    order = np.lexsort((-wk, kc))
+    first = np.ones(len(order), bool)
+    first[1:] = kc[order][1:] != kc[order][:-1]
+    amaj[kc[order][first]] = (key % nn)[order][first]
+    cells = np.flatnonzero((amaj >= 0) & (major >= 0))
+    cells = cells[cells != goal_cell]
+    if len(cells) == 0:
+        return amaj, extra
+    _, valid, N, O = padded_faces(cx)
+    N, O, valid = N[cells], O[cells], valid[cells]
+    e = major[cells]
+    m = np.arange(len(cells))
+    ne, oe = N[m, e], O[m, e]
+    A = geo.nodes[amaj[cells]]
+    xbar = cx.centroids[cells]
+    r = cx.face_start[cells] + e
+    y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
+    ed = y1 - y0
+    L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
+    dv = A - xbar
+    den = np.einsum("md,md->m", ne, dv)
+    ok = den > 1e-12 * np.maximum(np.linalg.norm(dv, axis=1), 1e-300)
+    u = np.where(ok, (oe - np.einsum("md,md->m", ne, xbar)) / np.where(ok, den, 1.0), 0.0)
+    y = np.where(ok[:, None], xbar + u[:, None] * dv, 0.5 * (y0 + y1))
+    t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, clearance, 1.0 - clearance)
+    q = y0 + t[:, None] * ed
+    dv = A - q
+    slack = O - np.einsum("mfd,md->mf", N, q)
+    rate = np.einsum("mfd,md->mf", N, dv)
+    other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
+    step = np.where(other & (rate > 0), np.maximum(slack, 0.0) / np.where(rate > 0, rate, 1.0), np.inf)
+    p = q + np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)[:, None] * dv
+    dp = geo.query(p)[0]
+    pos = np.full(C, -1)
+    pos[cells] = m
+    sel = np.flatnonzero((pos[cell] >= 0) & np.isfinite(dist))
+    k = pos[cell[sel]]
+    cost = np.linalg.norm(pts[sel] - p[k], axis=1) + dp[k] - dist[sel]
+    cost = np.where(np.isfinite(cost), np.maximum(cost, 0.0), 0.0)
+    extra += np.bincount(cell[sel], w[sel] * cost, minlength=C)
+    return amaj, extra
 
 
 def _boundary_point(V, u):
@@ -90,9 +168,18 @@ def _boundary_point(V, u):
     return V[k] + t[:, None] * (V[(k + 1) % len(V)] - V[k])
 
 
-def _chords(cx: CellComplex, geo, cells, major, samples_per_edge: int):
+def _chords(cx: CellComplex, geo, cells, major, samples_per_edge: int, by_anchor=None):
     """Transition points (boundary parameters) of the longest minority run of each
-    cell's boundary labels; rows of (cell, u_a, u_b) for cells with one."""
+    cell's boundary labels; rows of (cell, u_a, u_b) for cells with one. A label
+    is the face the sample's shortest path leaves by, or where `by_anchor` (C,)
+    is set its anchor (`major` then holds the cell's majority anchor)."""
+    if by_anchor is None:
+        by_anchor = np.zeros(cx.n_cells, bool)
+
+    def labels(x, own):
+        _, an = geo.query(x, own)
+        return np.where(by_anchor[own], an, path_exit_faces(geo, x, own, an))
+
     m = samples_per_edge
     jobs = []
     pts, owner, upar = [], [], []
@@ -108,8 +195,7 @@ def _chords(cx: CellComplex, geo, cells, major, samples_per_edge: int):
     if not pts:
         return []
     X, own = np.concatenate(pts), np.concatenate(owner)
-    _, anc = geo.query(X, own)
-    lab = path_exit_faces(geo, X, own, anc)
+    lab = labels(X, own)
     lo = 0
     for c, u in zip(cells, upar):
         n = len(u)
@@ -153,8 +239,7 @@ def _chords(cx: CellComplex, geo, cells, major, samples_per_edge: int):
         p0, p1 = cx.vertex[vs + k], cx.vertex[vs + (k + 1) % cnt]
         x = p0 + t * (p1 - p0)
         x = x + 1e-6 * (cx.centroids[cc] - x)
-        _, an = geo.query(x, cc)
-        lab = path_exit_faces(geo, x, cc, an)
+        lab = labels(x, cc)
         is_maj = (lab == maj) | (lab < 0)
         a = np.where(is_maj, mid, a)
         b = np.where(is_maj, b, mid)
@@ -336,7 +421,8 @@ def _clearance(v, g):
     return float(np.min(_cross(e, g - v) / np.linalg.norm(e, axis=1)))
 
 
-def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01, snap: float = 0.1,
+def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01, funnel: float = 0.03,
+                 snap: float = 0.1,
                  samples_per_edge: int = 8, min_area: float = 1e-6, method: str | None = None,
                  return_geodesic: bool = False):
     """A 2-D complex whose cells are split where their shortest paths part ways
@@ -344,7 +430,12 @@ def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01
 
     `excess`: a cell is split when the part of it whose shortest paths leave by
     another face than the majority would, forced through the majority face, add
-    more than this fraction of the cell's (area-weighted) mean distance to the goal. `snap`: chord ends within this fraction of an edge's
+    more than this fraction of the cell's (area-weighted) mean distance to the goal.
+    `funnel`: a cell whose exit faces agree is split between its anchors (the
+    chord labels are the samples' anchors) when flowing to a single attractor
+    (see `_funnel`) adds more than this fraction of its mean distance: several
+    anchors behind one door, or an anchor its other faces put out of reach
+    (office: 1.204 -> 1.024 in p90). `snap`: chord ends within this fraction of an edge's
     length from a vertex are moved onto it. `min_area`: no piece smaller than
     this fraction of the map's bounding-box area (1e-6: on a 64 x 64 grid map the
     cuts that matter make pieces of a tenth of a grid cell, and 1e-4 refused them all). Returns a new `CellComplex`
@@ -360,11 +451,11 @@ def split_routes(cx: CellComplex, goal, *, rounds: int = 2, excess: float = 0.01
     cur, geo = cx, None
     for _ in range(rounds):
         geo = geodesic(cur, goal)
-        major, need = _shares(cur, geo, geo.goal_cell, excess)
-        todo = np.flatnonzero(need)
+        major, need, amaj, by_anchor = _shares(cur, geo, geo.goal_cell, excess, funnel)
+        todo = np.flatnonzero(need | by_anchor)
         if len(todo) == 0:
             break
-        chords = _chords(cur, geo, todo, major, samples_per_edge)
+        chords = _chords(cur, geo, todo, np.where(by_anchor, amaj, major), samples_per_edge, by_anchor)
         if not chords:
             break
         cells = _Cells(cur.vertices)
