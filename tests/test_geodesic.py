@@ -217,6 +217,17 @@ def test_geodesic_plan_with_cycles_in_the_votes_is_repaired():
     assert _chain_ok(fixed)
 
 
+def length_ratio(env, r, starts):
+    """Each trajectory's length (its chords plus the last state's distance to the
+    goal) over the exact shortest path; every saved state checked to be free."""
+    length = []
+    for p in np.asarray(r.positions, np.float64):
+        p = p[np.all(np.isfinite(p), axis=1)]
+        assert shapely.intersects_xy(env.free, p[:, 0], p[:, 1]).all()
+        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
+    return np.array(length) / jf.geodesic(env).distance(starts)
+
+
 def test_geodesic_field_certifies_and_is_short():
     """The geodesic field (geodesic plan, route splits, geodesic families) certifies on
     random maps; on the U-trap its median trajectory is within 5 % of the shortest
@@ -233,13 +244,7 @@ def test_geodesic_field_certifies_and_is_short():
     starts = sample_free(env, 32, 5)
     r = jf.rollout(field, starts, dt=0.02, steps=2000)
     assert np.asarray(r.reached).all()
-    length = []
-    for p in np.asarray(r.positions, np.float64):
-        p = p[np.all(np.isfinite(p), axis=1)]
-        assert shapely.intersects_xy(env.free, p[:, 0], p[:, 1]).all()
-        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
-    shortest = jf.geodesic(env).distance(starts)
-    assert np.median(np.array(length) / shortest) <= 1.05
+    assert np.median(length_ratio(env, r, starts)) <= 1.05
 
 
 def test_geodesic_field_is_short_on_a_random_occupancy_grid():
@@ -252,12 +257,7 @@ def test_geodesic_field_is_short_on_a_random_occupancy_grid():
     starts = sample_free(env, 16, 0)
     r = jf.rollout(field, starts, dt=0.05, steps=4000)
     assert np.asarray(r.reached).all()
-    length = []
-    for p in np.asarray(r.positions, np.float64):
-        p = p[np.all(np.isfinite(p), axis=1)]
-        assert shapely.intersects_xy(env.free, p[:, 0], p[:, 1]).all()
-        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
-    ratio = np.array(length) / jf.geodesic(env).distance(starts)
+    ratio = length_ratio(env, r, starts)
     assert np.median(ratio) <= 1.04 and ratio.max() <= 1.10, (np.median(ratio), ratio.max())
 
 
@@ -277,11 +277,7 @@ def test_geodesic_field_is_short_behind_a_door_and_along_a_wall(office_geodesic)
     starts = np.array([[16.1, 11.56], [16.8, 6.11], [17.53, 5.66], [16.55, 4.91], [16.71, 3.38]])
     r = jf.rollout(field, starts, dt=0.06, steps=3000)
     assert np.asarray(r.reached).all()
-    length = []
-    for p in np.asarray(r.positions, np.float64):
-        p = p[np.all(np.isfinite(p), axis=1)]
-        length.append(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() + np.linalg.norm(p[-1] - env.goal))
-    ratio = np.array(length) / jf.geodesic_distance(field, starts)
+    ratio = length_ratio(env, r, starts)
     assert ratio.max() <= 1.03, ratio
     assert jf.certify(field).ok
 

@@ -61,7 +61,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from .._errors import GoalError
-from .complex import CellComplex
+from .complex import CellComplex, padded_faces
 
 __all__ = ["Geodesic", "geodesic", "geodesic_distance", "GEODESIC_METHODS", "cell_samples",
            "path_exit_faces"]
@@ -380,16 +380,10 @@ def geodesic_distance(source, points, goal=None, **kwargs) -> np.ndarray:
 def _padded(cx: CellComplex):
     """Per-cell padded arrays of a 2-D complex: face start/end points, normals,
     offsets, neighbours, mask; face k of cell c runs from vertex k to k+1."""
-    C = cx.n_cells
-    counts = cx.face_counts
-    F = int(counts.max())
-    k = np.arange(F)
-    valid = k[None, :] < counts[:, None]
-    rows = np.where(valid, cx.face_start[:-1, None] + k[None, :], 0)
+    rows, valid, _, O = padded_faces(cx)
     P0 = cx.vertex[rows]
     P1 = cx.vertex[cx._next_vertex[rows]]
-    N = cx.face_normal[rows]
-    O = np.where(valid, cx.face_offset[rows], np.inf)
+    N = cx.face_normal[rows]   # padded rows repeat a real normal (not zero)
     NB = np.where(valid, cx.face_neighbor[rows], -1)
     return dict(P0=P0, P1=P1, N=N, O=O, NB=NB, mask=valid, rows=rows)
 
