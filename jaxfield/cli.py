@@ -233,7 +233,7 @@ def _cmd_demo(args) -> int:
 
     with _stage("loading the office map"):
         env = jf.example_environment("office")
-    with _stage("building the field (decompose, plan, pack)"):
+    with _stage("building the field (decompose, route splits, plan, pack)"):
         field = jf.build_field(env)
     sec = dict(field.info.build_seconds)
 
@@ -661,7 +661,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--resolution", type=_positive_float, default=None, metavar="R",
                    help="MovingAI .map: metres per cell (default 1)")
     b.add_argument("--method", choices=("convex", "triangles", "trapezoids"), default="convex")
-    b.add_argument("--plan", choices=("dijkstra", "bfs"), default="dijkstra")
+    b.add_argument("--plan", choices=("auto", "geodesic", "dijkstra", "bfs"), default="auto",
+                   help="auto (default): geodesic in 2-D (near-shortest paths), dijkstra otherwise")
     b.add_argument("--out", required=True, help="field file to write (.npz)")
     b.set_defaults(func=_cmd_build)
 
