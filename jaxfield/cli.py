@@ -233,7 +233,7 @@ def _cmd_demo(args) -> int:
 
     with _stage("loading the office map"):
         env = jf.example_environment("office")
-    with _stage("building the field (decompose, route splits, plan, pack)"):
+    with _stage("building the field (decompose, plan, pack)"):
         field = jf.build_field(env)
     sec = dict(field.info.build_seconds)
 
@@ -661,8 +661,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--resolution", type=_positive_float, default=None, metavar="R",
                    help="MovingAI .map: metres per cell (default 1)")
     b.add_argument("--method", choices=("convex", "triangles", "trapezoids"), default="convex")
-    b.add_argument("--plan", choices=("auto", "geodesic", "dijkstra", "bfs"), default="auto",
-                   help="auto (default): geodesic in 2-D (near-shortest paths), dijkstra otherwise")
+    b.add_argument("--plan", choices=("dijkstra", "bfs", "geodesic", "auto"), default="dijkstra",
+                   help="dijkstra (default, the paper's); geodesic: near-shortest paths (2-D); "
+                        "auto: geodesic in 2-D, dijkstra otherwise")
     b.add_argument("--out", required=True, help="field file to write (.npz)")
     b.set_defaults(func=_cmd_build)
 
