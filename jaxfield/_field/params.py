@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._geometry.complex import CellComplex, padded_faces
+from .._geometry.complex import CellComplex, advance_within, clamp_to_face, face_hit, padded_faces
 from .pack import pad_rows, shift, to_device
 from .._plan import Plan, plan_anchors
 from .types import CELL_CONSTANT, CELL_INTERMEDIATE
@@ -341,38 +341,20 @@ def geodesic_attractors(cx: CellComplex, plan: Plan, *, clearance: float = 0.05,
     # to spare (chords between saved states do not cut it)
     scale = float(np.linalg.norm(np.ptp(cx.vertex, axis=0)))
     A = geo.nodes[anchor[cells]] + offset * scale * geo.node_bisector[anchor[cells]]
-    xbar = cx.centroids[cells]
     fc = cx.face_centroids[cx.face_start[cells] + e]
     # where the segment from the centroid to the anchor meets the exit face's hyperplane
-    dv = A - xbar
-    den = np.einsum("md,md->m", ne, dv)
-    num = oe - np.einsum("md,md->m", ne, xbar)
-    ok = den > 1e-12 * np.maximum(np.linalg.norm(dv, axis=1), 1e-300)
-    y = np.where(ok[:, None], xbar + np.where(ok, num / np.where(ok, den, 1.0), 0.0)[:, None] * dv, fc)
+    y = face_hit(cx, cells, e, A)
     if d == 2:
-        r = cx.face_start[cells] + e
-        y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
-        ed = y1 - y0
-        L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
-        lo = np.minimum(0.45, np.maximum(clearance, offset * scale / np.sqrt(L2)))
-        t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, lo, 1.0 - lo)
-        q = y0 + t[:, None] * ed
-        length = np.sqrt(L2)
+        q, length = clamp_to_face(cx, cells, e, y,
+                                  lambda L: np.minimum(0.45, np.maximum(clearance, offset * scale / L)))
     else:  # keep y if it is on the face, pulled towards the face centroid
         diam = np.array([float(np.ptp(cx.vertices[c], axis=0).max()) for c in cells])
         on_face = np.max(np.einsum("mfd,md->mf", N, y) - O, axis=1) <= 1e-9 * diam
         q = np.where(on_face[:, None], fc + (1.0 - 2.0 * clearance) * (y - fc), fc)
         length = diam
     # from q towards the anchor, as far as the other faces' half-spaces allow
-    dv = A - q
-    slack = O - np.einsum("mfd,md->mf", N, q)
+    p = advance_within(N, O, valid, e, q, A, np.maximum(clearance * length, offset * scale))
     other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
-    keep = np.minimum(0.5 * slack, np.maximum(clearance * length, offset * scale)[:, None])
-    rate = np.einsum("mfd,md->mf", N, dv)
-    step = np.where(other & (rate > 0), (slack - keep) / np.where(rate > 0, rate, 1.0), np.inf)
-    t = np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)
-    t = np.where(np.einsum("md,md->m", ne, dv) >= 0, t, 0.0)  # never back inside the exit face
-    p = q + t[:, None] * dv
     # at least `clearance / 2` face lengths beyond the exit face where the other
     # faces allow: trajectories then cross the face before they near p, where
     # unit(p - x) turns fast (and, with p at a corner, the regions of influence

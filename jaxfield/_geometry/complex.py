@@ -359,3 +359,46 @@ def padded_faces(cx: CellComplex):
     N = np.where(valid[..., None], cx.face_normal[rows], 0.0)
     O = np.where(valid, cx.face_offset[rows], np.inf)
     return rows, valid, N, O
+
+
+def face_hit(cx: CellComplex, cells, e, A) -> np.ndarray:
+    """`(M, d)` where the segment from each cell's centroid towards `A (M, d)`
+    meets the hyperplane of its face `e (M,)`; the face centroid where the
+    segment runs parallel to it or away from it."""
+    r = cx.face_start[cells] + e
+    ne, oe = cx.face_normal[r], cx.face_offset[r]
+    xbar = cx.centroids[cells]
+    dv = A - xbar
+    den = np.einsum("md,md->m", ne, dv)
+    num = oe - np.einsum("md,md->m", ne, xbar)
+    ok = den > 1e-12 * np.maximum(np.linalg.norm(dv, axis=1), 1e-300)
+    return np.where(ok[:, None], xbar + np.where(ok, num / np.where(ok, den, 1.0), 0.0)[:, None] * dv,
+                    cx.face_centroids[r])
+
+
+def clamp_to_face(cx: CellComplex, cells, e, y, lo):
+    """2-D: `y (M, 2)` projected on the segment of face `e` of each cell and kept
+    `lo` (scalar or (M,)) of its length off the ends. Returns `(q (M, 2), length (M,))`."""
+    r = cx.face_start[cells] + e
+    y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
+    ed = y1 - y0
+    L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
+    lo = lo(np.sqrt(L2)) if callable(lo) else lo
+    t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, lo, 1.0 - lo)
+    return y0 + t[:, None] * ed, np.sqrt(L2)
+
+
+def advance_within(N, O, valid, e, q, A, keep_cap):
+    """`q (M, d)` moved towards `A (M, d)` as far as the half-spaces of every face
+    but `e` allow, keeping `min(slack / 2, keep_cap)` of each face's slack, never
+    back inside face `e`. `N, O, valid`: `padded_faces` rows of the cells."""
+    m = np.arange(len(q))
+    dv = A - q
+    slack = O - np.einsum("mfd,md->mf", N, q)
+    other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
+    keep = np.minimum(0.5 * slack, np.asarray(keep_cap, np.float64).reshape(-1, 1))
+    rate = np.einsum("mfd,md->mf", N, dv)
+    step = np.where(other & (rate > 0), (slack - keep) / np.where(rate > 0, rate, 1.0), np.inf)
+    t = np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)
+    t = np.where(np.einsum("md,md->m", N[m, e], dv) >= 0, t, 0.0)
+    return q + t[:, None] * dv

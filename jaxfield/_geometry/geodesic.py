@@ -75,6 +75,11 @@ def _cross(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _ccw_angle(a, b):
+    """`(M,)` the counter-clockwise angle in [0, 2 pi) from each row of a to b (2-D)."""
+    return np.mod(np.arctan2(_cross(a, b), np.einsum("ij,ij->i", a, b)), 2 * np.pi)
+
+
 def _unit(v):
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return np.where(n > 0, v / np.where(n > 0, n, 1.0), 0.0)
@@ -849,8 +854,7 @@ def path_exit_faces(geo: Geodesic, points, cells, anchors) -> np.ndarray:
     turn = np.einsum("ij,ij->i", n, q[ii])
     m_ = cx.centroids[c] - A
     ob = -geo.node_bisector[anchors[ok]]
-    ang = lambda v: np.mod(np.arctan2(_cross(m_, v), np.einsum("ij,ij->i", m_, v)), 2 * np.pi)  # noqa: E731
-    ccw = ang(ob) > ang(q)
+    ccw = _ccw_angle(m_, ob) > _ccw_angle(m_, q)
     usable = (par >= 0) & np.any(ob != 0, axis=1)
     ends_here = np.max(np.abs(cx.vertex[cx._next_vertex[fr]] - A[ii]), axis=1) <= 1e-9 * scale
     side = usable[ii] & (ends_here == ccw[ii])

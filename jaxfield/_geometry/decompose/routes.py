@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..complex import CellComplex, padded_faces
+from ..complex import CellComplex, advance_within, clamp_to_face, face_hit, padded_faces
 from ..geodesic import cell_samples, geodesic, path_exit_faces
 
 __all__ = ["split_routes"]
@@ -127,29 +127,11 @@ def _funnel(cx: CellComplex, geo, major, goal_cell: int, pts, cell, w, dist, anc
     if len(cells) == 0:
         return amaj, extra
     _, valid, N, O = padded_faces(cx)
-    N, O, valid = N[cells], O[cells], valid[cells]
     e = major[cells]
-    m = np.arange(len(cells))
-    ne, oe = N[m, e], O[m, e]
     A = geo.nodes[amaj[cells]]
-    xbar = cx.centroids[cells]
-    r = cx.face_start[cells] + e
-    y0, y1 = cx.vertex[r], cx.vertex[cx._next_vertex[r]]
-    ed = y1 - y0
-    L2 = np.maximum(np.einsum("md,md->m", ed, ed), 1e-300)
-    dv = A - xbar
-    den = np.einsum("md,md->m", ne, dv)
-    ok = den > 1e-12 * np.maximum(np.linalg.norm(dv, axis=1), 1e-300)
-    u = np.where(ok, (oe - np.einsum("md,md->m", ne, xbar)) / np.where(ok, den, 1.0), 0.0)
-    y = np.where(ok[:, None], xbar + u[:, None] * dv, 0.5 * (y0 + y1))
-    t = np.clip(np.einsum("md,md->m", y - y0, ed) / L2, clearance, 1.0 - clearance)
-    q = y0 + t[:, None] * ed
-    dv = A - q
-    slack = O - np.einsum("mfd,md->mf", N, q)
-    rate = np.einsum("mfd,md->mf", N, dv)
-    other = valid & (np.arange(N.shape[1])[None, :] != e[:, None])
-    step = np.where(other & (rate > 0), np.maximum(slack, 0.0) / np.where(rate > 0, rate, 1.0), np.inf)
-    p = q + np.clip(np.min(step, axis=1, initial=1.0), 0.0, 1.0)[:, None] * dv
+    q, _ = clamp_to_face(cx, cells, e, face_hit(cx, cells, e, A), clearance)
+    p = advance_within(N[cells], O[cells], valid[cells], e, q, A, 0.0)
+    m = np.arange(len(cells))
     dp = geo.query(p)[0]
     pos = np.full(C, -1)
     pos[cells] = m
