@@ -133,7 +133,14 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
     `y_s = x + a_s dt k_(s-1)` (RK4, Heun, Euler), `x_new = x + (dt / div) sum_s w_s k_s`.
     `ok` says every stage point and the result lie in the current cell or a
     neighbour: a step that jumps over a whole (thin) cell is suspect, since the field
-    may turn inside that cell.
+    may turn inside that cell. A step whose stages disagree is suspect too: when
+    `|sum_s w_s k_s| < STALL * sum_s w_s |k_s|` the field turns within the step by
+    far more than the step resolves. In a cell narrower than dt whose two long
+    sides both feed it (face vectors pointing into the cell from each side, the
+    cell field along it), RK4's stages land on alternate sides and cancel: a
+    discrete fixed point of a field without one (clutter, trapezoids, away-from-exit
+    faces on the geodesic plan: a start stalled at dt = 0.02 in a cell 0.013 wide,
+    its stages (0.80, 0.60), (-1.00, -0.10), (0.73, -0.69), (-0.26, 0.97)).
 
     All stages, and the tracking of the result, run in one `fori_loop` (the first
     stage point is x itself, in its own cell; the last pass tracks x_new and
@@ -144,19 +151,30 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
     dt = _toward_goal(geom, x, dt)
 
     def stage(s, carry):
-        k, acc, ok, _ = carry
+        k, acc, speed, ok, _ = carry
         y = jnp.where(s < S, x + av[jnp.minimum(s, S - 1)] * dt * k, x + (dt / div) * acc)
         cy, oks = jax.lax.cond(s > 0, lambda yy: _track(geom, yy, c, compact),
                                lambda yy: (c, jnp.ones(c.shape, bool)), y)
         k = jax.lax.cond(s < S, lambda: _velocity(geom, params, y, cy), lambda: k)
-        acc = jnp.where(s < S, acc + wv[jnp.minimum(s, S - 1)] * k, acc)
-        return k, acc, ok & oks, cy
+        ws = jnp.where(s < S, wv[jnp.minimum(s, S - 1)], 0.0)
+        return k, acc + ws * k, speed + ws * _norm(k), ok & oks, cy
 
     zero = jnp.zeros_like(x)
-    _, acc, ok, c_new = jax.lax.fori_loop(0, S + 1, stage,
-                                          (zero, zero, jnp.ones(c.shape, bool), c))
+    _, acc, speed, ok, c_new = jax.lax.fori_loop(
+        0, S + 1, stage, (zero, zero, jnp.zeros(c.shape, x.dtype), jnp.ones(c.shape, bool), c))
     x_new = x + (dt / div) * acc
-    return x_new, c_new, ok & jnp.all(jnp.isfinite(x_new), axis=1)
+    agree = _norm(acc) >= STALL * speed
+    return x_new, c_new, ok & agree & jnp.all(jnp.isfinite(x_new), axis=1)
+
+
+#: a step whose stages' weighted mean velocity is shorter than this share of
+#: their weighted mean speed is suspect (see `_explicit`)
+STALL = 0.5
+
+
+def _norm(v):
+    """Row norms, with a finite gradient at 0 (a stage at the goal)."""
+    return jnp.sqrt(jnp.sum(v * v, axis=1) + jnp.finfo(v.dtype).tiny)
 
 
 def _toward_goal(geom, x, dt):
