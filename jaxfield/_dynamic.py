@@ -315,6 +315,11 @@ def _rebuild(field: Field, free, reason: str) -> Field:
     return out
 
 
+#: a local repair whose region grows over more than this share of the cells (to
+#: remove its T-junctions) gives way to a rebuild, which then costs about as much
+GROW_SHARE = 0.25
+
+
 def _local(field: Field, new_free, changed) -> Field:
     """Re-decompose the cells meeting `changed` inside `new_free`; raise on failure."""
     import shapely
@@ -327,18 +332,37 @@ def _local(field: Field, new_free, changed) -> Field:
     polys = cx.polygons()
     tree = shapely.STRtree(polys)
     touched = set(int(i) for i in tree.query(changed, predicate="intersects"))
-    if info.plan.goal_cell in touched:
-        raise JaxfieldError("the change touches the goal cell")
     if not touched:
         raise JaxfieldError("the change touches no cell")
-    region = shapely.intersection(shapely.union_all([polys[i] for i in touched] + [changed]), new_free)
     goal = shapely.Point(info.plan.goal)
-    if region.is_empty or region.contains(goal):
-        raise JaxfieldError("the region to repair is empty or holds the goal")
     method = cx.method if cx.method in ("convex", "triangles", "trapezoids") else "convex"
-    pieces = decompose_polygons(region, method)
-    keep = [np.asarray(cx.vertices[i]) for i in range(cx.n_cells) if i not in touched]
-    new_cx = CellComplex.from_polygons(keep + list(pieces), method=method)
+    while True:
+        if info.plan.goal_cell in touched:
+            raise JaxfieldError("the change touches the goal cell")
+        region = shapely.intersection(shapely.union_all([polys[i] for i in touched] + [changed]),
+                                      new_free)
+        if region.is_empty or region.contains(goal):
+            raise JaxfieldError("the region to repair is empty or holds the goal")
+        pieces = decompose_polygons(region, method)
+        kept = [i for i in range(cx.n_cells) if i not in touched]
+        new_cx = CellComplex.from_polygons([np.asarray(cx.vertices[i]) for i in kept]
+                                           + list(pieces), method=method, check=False)
+        vi, fi = new_cx.t_junctions()
+        if not len(vi):
+            break
+        # a new cell's vertex inside a kept cell's face, or the other way round (the
+        # trapezoids' vertical cuts end where the region ends): the kept cell joins
+        # the region, and its neighbours next round if the cut goes on
+        owner = np.repeat(np.arange(new_cx.n_cells), np.diff(new_cx.vertex_start))
+        both = np.concatenate([owner[vi], new_cx.face_cell[fi]])
+        grow = {kept[j] for j in both.tolist() if j < len(kept)}
+        if not grow:  # among the new cells only: growing cannot help
+            new_cx._check_no_t_junctions()  # raises, naming the T-junction
+        touched |= grow
+        if len(touched) > GROW_SHARE * cx.n_cells:
+            raise JaxfieldError(
+                f"T-junctions: removing them would grow the repaired region over "
+                f"{len(touched)} of {cx.n_cells} cells")
     # the repaired complex must tile the new free space exactly
     area = sum(p.area for p in new_cx.polygons())
     if abs(area - new_free.area) > 1e-9 * max(new_free.area, 1.0):

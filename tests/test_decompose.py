@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import MultiPolygon, Polygon, box
 
+import jaxfield as jf
 from jaxfield._geometry.decompose import METHODS, check_cells, decompose_polygons
 from jaxfield._errors import DecompositionError
 
@@ -254,6 +255,11 @@ def test_check_catches_errors():
         pieces.append(t)
     with pytest.raises(DecompositionError, match="T-junction|neither"):
         check_cells(SQUARE, [b, *pieces])
+    # the complex names it: the midpoint, inside the face of b that the pieces split
+    cx = jf.CellComplex.from_polygons([b, *pieces], check=False)
+    vi, fi = cx.t_junctions()
+    assert len(vi) == 2 and np.allclose(cx.vertex[vi], m) and (cx.face_cell[fi] == 0).all()
+    assert len(jf.CellComplex.from_polygons(tri).t_junctions()[0]) == 0
     with pytest.raises(DecompositionError, match="goal"):
         check_cells(SQUARE, tri, goal=(2.0, 2.0))  # goal on the shared edge
     with pytest.raises(DecompositionError, match="shape"):

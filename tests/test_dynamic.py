@@ -90,7 +90,8 @@ def test_closing_every_door_of_the_goal_room_leaves_the_rest_unreachable():
 # one cell, which is re-decomposed in place (both methods). Removing the table
 # frees a region that meets 11 convex cells, repaired in place; for trapezoids the
 # repaired region's vertical cuts end inside the neighbours' faces (a T-junction,
-# which a cell complex may not have), so the field is rebuilt
+# which a cell complex may not have); growing the region over those cells would
+# replace more than a quarter of the cells, so the field is rebuilt
 UPDATES = {"convex": ("local", "local"), "trapezoids": ("local", "rebuild")}
 
 
@@ -133,6 +134,21 @@ def test_add_and_remove_obstacle(method):
     assert (np.asarray(r.cells) >= 0).all()
     # the old field has no vector there: those points were in the obstacle
     assert np.isnan(np.asarray(jf.evaluate(field, q))).all()
+
+
+def test_local_repair_grows_over_its_t_junctions():
+    """On route-split trapezoids (slanted cuts between the vertical ones), the new
+    cells' vertical cuts end inside kept cells' faces; the repair takes those cells
+    in until no T-junction is left, and stays local."""
+    env = ALL_MAPS["rooms"]()
+    field = jf.build_field(env, method="trapezoids", plan="auto")
+    ob = shapely.box(1.0, 1.0, 1.6, 1.5)
+    met = shapely.STRtree(field.info.complex.polygons()).query(ob, predicate="intersects")
+    new = jf.add_obstacle(field, ob)
+    o = new.info.options
+    assert o["update"] == "local", o.get("update_reason")
+    assert o["cells_replaced"] > len(met)
+    assert len(new.info.complex.t_junctions()[0]) == 0 and jf.certify(new).ok
 
 
 def test_local_repair_is_local_and_goal_change_rebuilds():

@@ -229,30 +229,36 @@ class CellComplex:
             cx._check_no_t_junctions()
         return cx
 
-    def _check_no_t_junctions(self) -> None:
-        """Refuse a vertex lying strictly inside a boundary-marked edge (2-D)."""
+    def t_junctions(self) -> tuple[np.ndarray, np.ndarray]:
+        """The T-junctions of a 2-D complex: `(vertex_ids, face_ids)`, each vertex
+        lying strictly inside a boundary-marked edge (a face matched by no other
+        cell) of another cell. Empty for every jaxfield decomposition."""
         import shapely
 
+        none = (np.zeros(0, int), np.zeros(0, int))
         b = np.flatnonzero(self.face_neighbor < 0)
         if len(b) == 0:
-            return
+            return none
         a, z = self.vertex[b], self.vertex[self._next_vertex[b]]
         scale = float(np.ptp(self.vertex, axis=0).max()) or 1.0
         tol = 1e-9 * scale
         tree = shapely.STRtree(shapely.linestrings(np.stack([a, z], axis=1)))
         pi, ei = tree.query(shapely.points(self.vertex), predicate="dwithin", distance=tol)
         if len(pi) == 0:
-            return
-        p, a, z = self.vertex[pi], a[ei], z[ei]
-        d = z - a
-        t = np.einsum("kd,kd->k", p - a, d) / np.einsum("kd,kd->k", d, d)
+            return none
+        d = z[ei] - a[ei]
+        t = np.einsum("kd,kd->k", self.vertex[pi] - a[ei], d) / np.einsum("kd,kd->k", d, d)
         bad = (t > 1e-9) & (t < 1 - 1e-9)
-        if np.any(bad):
-            k = int(np.flatnonzero(bad)[0])
+        return pi[bad], b[ei[bad]]
+
+    def _check_no_t_junctions(self) -> None:
+        """Refuse a vertex lying strictly inside a boundary-marked edge (2-D)."""
+        vi, fi = self.t_junctions()
+        if len(vi):
             owner = np.repeat(np.arange(self.n_cells), np.diff(self.vertex_start))
             raise DecompositionError(
-                f"T-junction: vertex {p[k].tolist()} of cell {owner[pi[k]]} lies inside face "
-                f"{self.face_local[b[ei[k]]]} of cell {self.face_cell[b[ei[k]]]}; adjacent "
+                f"T-junction: vertex {self.vertex[vi[0]].tolist()} of cell {owner[vi[0]]} lies "
+                f"inside face {self.face_local[fi[0]]} of cell {self.face_cell[fi[0]]}; adjacent "
                 "cells must share whole faces"
             )
 
