@@ -63,6 +63,13 @@ TARGETS = dict(
 TARGETS_4 = dict(known_cells_points_per_s=15e6, ratio_full_to_floor=1.3, located_points_per_s=5e6)
 
 
+# The build target (< 1 s for 10,000 vertices) is the paper's pipeline (decompose,
+# Dijkstra plan, pack): the fast fallback. The 2-D default since 2026-12-23 is the
+# geodesic field (route splits and the exact distance: about 3 s on the same map,
+# experiments/path_quality.py and docs/field.md measure it).
+PLAN = "dijkstra"
+
+
 def log(*a):
     print(*a, file=sys.stderr, flush=True)
 
@@ -268,14 +275,14 @@ def main(argv=None):
     log("build:")
     # warm-up: the first build in a process pays for JAX backend start-up and the
     # first host-to-device transfers; build a tiny map once so that no size pays it
-    jf.build_field(grid_map(20, seed=args.seed + 99))
+    jf.build_field(grid_map(20, seed=args.seed + 99), plan=PLAN)
     builds, envs, fields = [], {}, {}
     for size in sizes:
         env = grid_map(size, seed=args.seed)
         envs[size] = env
         for method in METHODS:
             t0 = time.perf_counter()
-            field = jf.build_field(env, method=method)
+            field = jf.build_field(env, method=method, plan=PLAN)
             wall = time.perf_counter() - t0
             fields[size, method] = field
             secs = {k: float(v) for k, v in field.info.build_seconds.items()}
@@ -327,7 +334,7 @@ def main(argv=None):
     # ---- 3. float64 ------------------------------------------------------------------
     log("float64 (jax.enable_x64):")
     with jax.enable_x64(True):
-        field64 = jf.build_field(env, method=target_method)
+        field64 = jf.build_field(env, method=target_method, plan=PLAN)
         log(f"  {target_method} ({field64.n_cells} cells, {field64.dtype}):")
         pts, cells, dropped = eval_points(env, field64, n_points, args.seed + 1)
         r = throughput(field64, pts, cells, args.repeats, full=False)

@@ -1,9 +1,9 @@
-"""The distance map and the geodesic field against the paper's (docs/img/geodesic_office.png).
+"""The distance map and the default field against the paper's (docs/img/geodesic_office.png).
 
 Three panels on the office map: the exact geodesic distance to the goal
-(`jf.geodesic_distance` on a grid, with contours), trajectories of the geodesic
-field (`plan="geodesic"`) and of the paper's construction (the default,
-`plan="dijkstra"`) from the same random starts. Prints a JSON object with the
+(`jf.geodesic_distance` on a grid, with contours), trajectories of the default
+field (2-D: the geodesic field) and of the paper's construction
+(`plan="dijkstra"`) from the same random starts. Prints a JSON object with the
 facts the docs quote: per field the cells, certify, reached, and the median /
 90th percentile / max of trajectory length (chords + last state to the goal)
 over the exact shortest path.
@@ -40,8 +40,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     env = jf.example_environment("office")
     starts = maps.sample_free(env, a.starts, 3)
-    fields = {"geodesic (plan=\"geodesic\")": jf.build_field(env, plan="geodesic"),
-              "paper's (the default)": jf.build_field(env)}
+    fields = {"default (geodesic)": jf.build_field(env),
+              "paper (plan=\"dijkstra\")": jf.build_field(env, plan="dijkstra")}
     lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
     dt = float(np.linalg.norm(hi - lo)) / 400
 

@@ -118,9 +118,9 @@ DEMO = "docs/img/summary.json"
 @figure("demo-readme", DEMO)
 def _demo_readme(A):
     s = A(DEMO)
-    return (f"{s['cells']} cells built in {sec(s['build_total_seconds'])} s (decompose "
-            f"{sec(s['build_seconds']['decompose'])} s, plan {sec(s['build_seconds']['plan'])} s, "
-            f"pack {sec(s['build_seconds']['pack'])} s: the first build in the process pays "
+    parts = ", ".join(f"{k} {sec(v)} s" for k, v in s["build_seconds"].items())
+    return (f"{s['cells']} cells built in {sec(s['build_total_seconds'])} s ({parts}: "
+            f"the first build in the process pays "
             f"JAX's one-time set-up, warm rebuilds take milliseconds, see "
             f"`experiments/peers.md`); {s['reached']} / {s['trajectories']} "
             f"trajectories ({s['random_starts']} random starts + the map's {s['map_starts']}) "

@@ -69,7 +69,7 @@ def build_field(
     goal=None,
     *,
     method: str = "convex",
-    plan: str = "dijkstra",
+    plan: str = "auto",
     goal_radius: float | None = None,
     buckets_per_cell: float = 2.0,
     face_field=None,
@@ -87,10 +87,11 @@ def build_field(
     on or near a face, only the cells around it are re-decomposed to cut a goal
     cell out (see `with_goal`), and the given complex is kept in
     `field.info.options["goal_base_complex"]`.
-    `plan`: "dijkstra" (default: face-midpoint distances, the paper's), "geodesic"
+    `plan`: "auto" (default: "geodesic" in 2-D, "dijkstra" otherwise), "geodesic"
     (2-D: each cell exits where its shortest paths to the goal leave it, from the
-    exact geodesic distance; in n-D from its face-points approximation), "auto"
-    ("geodesic" in 2-D, "dijkstra" otherwise) or "bfs". Cells not connected to the
+    exact geodesic distance; in n-D from its face-points approximation),
+    "dijkstra" (face-midpoint distances, the paper's construction, faster to build
+    on big maps) or "bfs". Cells not connected to the
     goal are unreachable (NaN field); `field.info.plan.n_unreachable` counts them.
 
     Field families (section IV-D; see `jaxfield._field.params`). By default (None)
@@ -110,8 +111,8 @@ def build_field(
     from its ends), `offset` (0.002 map diameters: how far off a corner the
     geodesic attractors aim), `exit_point` (0.25, position along the exit face),
     `depth` (0.25 cell diameters beyond the exit face), `constant_distance` (100
-    cell diameters). The near-shortest field is `build_field(env, plan="geodesic")`.
-    It is not yet the default (what is left: docs/field.md, section 2).
+    cell diameters). The default in 2-D is the near-shortest geodesic field;
+    `plan="dijkstra"` gives the paper's construction.
 
     `routes`: split the cells whose shortest paths leave by different faces
     along the shortest-path map (`jaxfield._geometry.decompose.routes`) before

@@ -153,7 +153,8 @@ def _random_starts(field, n: int, rng) -> np.ndarray:
 
 def _auto_steps(field, dt: float) -> int:
     """Enough RK4 steps for the slowest start: twice the longest planned path (the
-    field has unit speed) plus two cell diameters, rounded up to 100."""
+    field has unit speed) plus two cell diameters, rounded up to 100. The plan's
+    cost is a length for "dijkstra" and "geodesic", a number of cells for "bfs"."""
     info = field.info
     bounds = np.asarray(info.bounds if info.bounds is not None else [[0, 0], [1, 1]])
     diag = float(np.linalg.norm(bounds[1] - bounds[0]))
@@ -163,7 +164,7 @@ def _auto_steps(field, dt: float) -> int:
     else:
         cell = max(float(np.linalg.norm(np.ptp(v, axis=0))) for v in cx.vertices)
         cost = float(np.max(plan.cost[plan.reachable]))
-        hops = cost if plan.method == "dijkstra" else (cost + 1) * cell
+        hops = cost if plan.method in ("dijkstra", "geodesic") else (cost + 1) * cell
         length = 2 * hops + 2 * cell
     return max(100, int(math.ceil(length / dt / 100.0)) * 100)
 
@@ -233,7 +234,7 @@ def _cmd_demo(args) -> int:
 
     with _stage("loading the office map"):
         env = jf.example_environment("office")
-    with _stage("building the field (decompose, plan, pack)"):
+    with _stage("building the field (decompose, route splits, plan, pack)"):
         field = jf.build_field(env)
     sec = dict(field.info.build_seconds)
 
@@ -661,9 +662,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--resolution", type=_positive_float, default=None, metavar="R",
                    help="MovingAI .map: metres per cell (default 1)")
     b.add_argument("--method", choices=("convex", "triangles", "trapezoids"), default="convex")
-    b.add_argument("--plan", choices=("dijkstra", "bfs", "geodesic", "auto"), default="dijkstra",
-                   help="dijkstra (default, the paper's); geodesic: near-shortest paths (2-D); "
-                        "auto: geodesic in 2-D, dijkstra otherwise")
+    b.add_argument("--plan", choices=("auto", "geodesic", "dijkstra", "bfs"), default="auto",
+                   help="auto (default): geodesic in 2-D (near-shortest paths), dijkstra otherwise")
     b.add_argument("--out", required=True, help="field file to write (.npz)")
     b.set_defaults(func=_cmd_build)
 

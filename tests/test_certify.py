@@ -266,7 +266,8 @@ def test_check_field_rejects_an_attractor_behind_a_wall(rooms):
     of its cell: the cell field pulls into the wall, the inward face field pushes
     back, and trajectories started in that cell stall before the exit.
     `check_field` reports exactly those starts as not reached (the same starts
-    reach the goal on the unbroken field)."""
+    reach the goal on the unbroken field; the others start in cells whose route
+    to the goal does not pass through that cell)."""
     env, field = rooms
     cx = field.info.complex
     c, j = _cell_with_boundary_side(field)
@@ -276,7 +277,14 @@ def test_check_field_rejects_an_attractor_behind_a_wall(rooms):
     q = q[shapely.contains_xy(poly, q[:, 0], q[:, 1])][:6]
     # 24 starts and 3000 steps, as in test_check_field_samples: one compiled rollout
     others = sample_free(env, 60, seed=4)
-    others = others[np.asarray(jf.locate(field, others)) != c][:18]
+    succ = field.info.plan.successor
+    clear = np.ones(cx.n_cells, bool)   # cells whose route to the goal avoids c
+    for k in range(cx.n_cells):
+        m = k
+        while m >= 0 and clear[k]:
+            clear[k] = m != c
+            m = succ[m]
+    others = others[clear[np.asarray(jf.locate(field, others))]][:18]
     starts = np.concatenate([q, others])
     good = jf.check_field(field, starts=starts, steps=3000)
     assert good.ok, str(good)

@@ -320,7 +320,8 @@ def test_route_split_is_face_to_face_and_helps_the_u_trap():
     # a geodesic build splits; routes=False does not, nor does the paper's plan
     assert jf.build_field(env, plan="geodesic").n_cells == split.n_cells
     assert jf.build_field(env, plan="geodesic", routes=False).n_cells == cx.n_cells
-    assert jf.build_field(env).n_cells == cx.n_cells
+    assert jf.build_field(env, plan="dijkstra").n_cells == cx.n_cells
+    assert jf.build_field(env).n_cells == split.n_cells   # the default is geodesic in 2-D
 
 
 def test_geodesic_field_rounds_corners_safe_stepping_can_pass():

@@ -17,8 +17,11 @@ from maps import rooms_with_doors, sample_free
 
 @pytest.fixture(scope="module")
 def rooms():
+    # the paper's plan: a full build from the environment then keeps the
+    # decomposition for any goal, so `with_goal` must equal it bit for bit (a
+    # geodesic build also splits the cells along the new goal's routes)
     env = rooms_with_doors(0)
-    return env, jf.build_field(env)
+    return env, jf.build_field(env, plan="dijkstra")
 
 
 def _arrays(field):
@@ -64,11 +67,24 @@ def test_with_goal_equals_a_full_build(rooms):
     for g in _roomy_goals(env, field, 4, 1):
         moved = field.with_goal(g)
         assert moved.info.options["goal_split"]["split"] is False
-        assert_same_field(moved, jf.build_field(env, goal=g))
+        assert_same_field(moved, jf.build_field(env, goal=g, plan="dijkstra"))
         # nothing is decomposed or re-gridded: the arrays of the cells are shared
         assert moved.geometry.normals is field.geometry.normals
         assert moved.geometry.grid_cells is field.geometry.grid_cells
         np.testing.assert_array_equal(moved.info.environment.goal, g)
+
+
+def test_with_goal_of_the_default_field_equals_a_build_on_its_cells(rooms):
+    """The default (geodesic) field: `with_goal` keeps the cells, which were split
+    along the first goal's routes, and re-plans on them; that is a full build on
+    the same complex (a build from the environment re-splits for the new goal)."""
+    env, _ = rooms
+    field = jf.build_field(env)
+    assert field.info.plan.method == "geodesic"
+    for g in _roomy_goals(env, field, 2, 3):
+        moved = field.with_goal(g)
+        assert_same_field(moved, jf.build_field(field.info.complex, goal=g))
+        assert moved.info.plan.method == "geodesic"
 
 
 def test_with_goal_keeps_the_families_and_options(rooms):
@@ -136,14 +152,14 @@ def test_build_field_on_a_complex_cuts_only_there(rooms):
     env, field = rooms
     cx = field.info.complex
     g = _face_midpoints(field, 1, 8)[0]
-    f = jf.build_field(cx, goal=g)
+    f = jf.build_field(cx, goal=g, plan="dijkstra")
     assert f.info.options["goal_base_complex"] is cx and f.info.options["goal_split"]["split"]
     assert_same_field(f, field.with_goal(g))
     with pytest.raises(jf.GoalError, match="per-cell arrays"):
         jf.build_field(cx, goal=g, cell_field=np.asarray(field.params.attractor))
     # a goal deep in a cell: the complex is used as it is
     h = _roomy_goals(env, field, 1, 9)[0]
-    assert_same_field(jf.build_field(cx, goal=h), jf.build_field(env, goal=h))
+    assert_same_field(jf.build_field(cx, goal=h, plan="dijkstra"), jf.build_field(env, goal=h, plan="dijkstra"))
 
 
 # ------------------------------------------------------------------- closed faces

@@ -72,7 +72,8 @@ def test_aligned_start_follows_integral_curve_exactly(tracked):
     hit = np.where(r.steps_to_goal[:N] < 0, STEPS + 1, r.steps_to_goal[:N])
     moving = np.isfinite(err) & (np.arange(STEPS + 1)[None] < hit[:, None])  # before arrival
     assert moving.sum() > 1500
-    assert np.max(np.abs(err[moving])) < 1e-6
+    # 2.1e-6 on the default (geodesic) field, whose curves turn harder at corners
+    assert np.max(np.abs(err[moving])) < 5e-6
     # the robot moved along the field: its velocity is v (cos, sin)(theta_V)
     assert np.median(np.linalg.norm(r.positions[:N, -1, :2] - poses[:N, :2], axis=1)) > 1.0
     # a misaligned start is not exact (the test can fail)
@@ -97,7 +98,7 @@ def test_tracking_bounded_inputs_never_collide(tracked):
     # the integration error), the property the margin bound rests on
     e = np.abs(r.heading_error[N:])
     e = np.where(np.isfinite(e), e, 0.0)
-    assert np.max(np.diff(e, axis=1)) < 1e-6
+    assert np.max(np.diff(e, axis=1)) < 5e-6   # 1.7e-6 on the default field
 
 
 @pytest.mark.slow
