@@ -1,18 +1,25 @@
-"""Path quality of the untuned field against the exact shortest path (issue 15).
+"""Path quality of the untuned field against the exact shortest path and a peer (issue 15).
 
-For every map: the geodesic field (`build_field(env, plan="geodesic")`: geodesic
-plan, route splits, geodesic families) and the paper's construction (the default:
-`plan="dijkstra", face_field="normal", cell_field="exit-centroid"`), each rolled out from the same
-random starts (safe stepping, the default `dt`, every state saved). A trajectory's
-length is the sum of its chords plus the last state's distance to the goal; the
-ratio divides it by the exact geodesic distance (`jf.geodesic_distance`, exact in
-2-D: checked against a brute-force visibility graph in tests/test_geodesic.py).
-Also reported: certify, the share of starts that reached the goal, saved states
-and chords outside the free space (shapely), and the build time split.
+For every map: the geodesic field (the 2-D default, named here `plan="geodesic"`:
+geodesic plan, route splits, geodesic families) and the paper's construction
+(`plan="dijkstra"`: normal face fields, exit-centroid cell fields), each rolled out
+from the same random starts (safe stepping, dt = diagonal / 400, every state saved).
+In the same run, the peer users compare with: scikit-fmm's fast-marching distance
+to the goal on a grid of spacing h (default 0.02 m), followed by normalised
+gradient descent (bilinear gradient, steps of min(dt, h) up to the same path
+length, the field rollout's goal tolerance). A trajectory's length is the sum of
+its chords plus the last state's distance to the goal, over the starts that
+reached it; the ratio divides it by the exact geodesic distance
+(`jf.geodesic_distance`, exact in 2-D: checked against a brute-force visibility
+graph in tests/test_geodesic.py). Also reported: certify, the share of starts
+that reached the goal, trajectories whose saved states or chords leave the free
+space (shapely), and the build (or fast-marching) time.
 
-    python experiments/path_quality.py [--starts 128] [--out experiments/results/path_quality.json]
+    python experiments/path_quality.py [--starts 128] [--fmm 0.02 ...] [--no-fmm]
+        [--out experiments/results/path_quality.json]
 
-Prints one JSON object (also written to `--out`).
+Prints one JSON object (also written to `--out`). The peer needs scikit-fmm (`pip
+install -e .[bench]`); without it the peer is left out and the JSON says so.
 """
 
 from __future__ import annotations
@@ -45,8 +52,8 @@ MAPS = {
 }
 
 CONFIGS = {
-    "geodesic": dict(plan="geodesic"),   # route splits and geodesic families follow
-    "paper": {},                         # the default: plan="dijkstra", normal / exit-centroid
+    "geodesic": dict(plan="geodesic"),   # the 2-D default: route splits, geodesic families
+    "paper": dict(plan="dijkstra"),      # the paper's: normal / exit-centroid families
 }
 
 
@@ -68,27 +75,72 @@ def outside(free, positions) -> int:
     return bad
 
 
-def run_map(name, env, n_starts, seed=1):
+def ratios(positions, goal, exact, reached) -> dict:
+    """Length over the exact shortest path, over the starts that reached the goal
+    (one left circling in place would count its loops)."""
+    reached = np.asarray(reached, bool)
+    if not reached.any():
+        return dict(median=None, p90=None, max=None)
+    ratio = lengths(np.asarray(positions)[reached], goal) / exact[reached]
+    return dict(median=round(float(np.median(ratio)), 4), p90=round(float(np.quantile(ratio, 0.9)), 4),
+                max=round(float(ratio.max()), 4))
+
+
+def run_fmm(env, starts, h, dt, steps, tol, exact) -> dict:
+    """scikit-fmm's distance on an h-grid, then normalised gradient descent with
+    steps of min(dt, h) (a step longer than a grid cell skips the gradient's
+    turns in a door; the step cap grows to cover the same path length)."""
+    from bench_peers import bilinear_grad, fmm_precompute
+
+    t0 = time.perf_counter()
+    d, gx, gy, _ = fmm_precompute(env, h)
+    pre = time.perf_counter() - t0
+    lo = np.asarray(env.bounds[0], np.float64)
+    goal = np.asarray(env.goal, np.float64)
+    x = np.array(starts, np.float64)
+    done = np.linalg.norm(x - goal, axis=1) <= tol
+    paths = [x.copy()]
+    step_len = min(dt, h)
+    t0 = time.perf_counter()
+    for _ in range(int(np.ceil(steps * dt / step_len))):
+        g = bilinear_grad(gx, gy, lo, h, x)
+        n = np.linalg.norm(g, axis=1, keepdims=True)
+        step = np.where(n > 0, g / np.where(n > 0, n, 1), 0)
+        x = np.where(done[:, None], x, x - step_len * step)
+        done |= np.linalg.norm(x - goal, axis=1) <= tol
+        paths.append(x.copy())
+        if done.all():
+            break
+    P = np.stack(paths, 1)
+    return dict(h=h, step=step_len, grid=list(d.shape), precompute_s=round(pre, 3),
+                descent_s=round(time.perf_counter() - t0, 3), reached=float(done.mean()),
+                outside=outside(env.free, P), **ratios(P, goal, exact, done))
+
+
+def run_map(name, env, n_starts, fmm=(), seed=1):
     starts = maps.sample_free(env, n_starts, seed)
     res = {}
+    lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
+    dt = float(np.linalg.norm(hi - lo)) / 400
+    exact = tol = None
     for cfg, kw in CONFIGS.items():
         t0 = time.perf_counter()
         field = jf.build_field(env, **kw)
         build = time.perf_counter() - t0
         cert = jf.certify(field)
-        lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
-        diag = float(np.linalg.norm(hi - lo))
-        dt = diag / 400
         r = jf.rollout(field, starts, dt=dt, steps=20 * 400)
-        ratio = lengths(r.positions, np.asarray(env.goal)) / np.asarray(jf.geodesic_distance(field, starts))
+        if exact is None:  # the same for every field: the exact distance of the map
+            exact = np.asarray(jf.geodesic_distance(field, starts), np.float64)
+            tol = 0.25 * float(field.geometry.goal_radius)   # rollout's default goal_tol
         res[cfg] = dict(
             cells=int(field.n_cells), build_s=round(build, 3),
             build_split={k: round(v, 3) for k, v in field.info.build_seconds.items()},
             certify=bool(cert.ok), reached=float(np.mean(np.asarray(r.reached))),
-            outside=outside(env.free, r.positions),
-            median=round(float(np.median(ratio)), 4), p90=round(float(np.quantile(ratio, 0.9)), 4),
-            max=round(float(ratio.max()), 4))
+            outside=outside(env.free, r.positions), **ratios(r.positions, env.goal, exact, r.reached))
         print(name, cfg, res[cfg], file=sys.stderr, flush=True)
+    for h in fmm:
+        res[f"fmm h={h}"] = run_fmm(env, starts, h, dt, 20 * 400, tol, exact)
+        print(name, f"fmm h={h}", res[f"fmm h={h}"], file=sys.stderr, flush=True)
     return res
 
 
@@ -96,11 +148,23 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=128)
     ap.add_argument("--maps", nargs="*", default=list(MAPS))
+    ap.add_argument("--fmm", type=float, nargs="+", default=[0.02], metavar="H",
+                    help="scikit-fmm grid spacings for the peer (default 0.02)")
+    ap.add_argument("--no-fmm", action="store_true", help="leave the peer out")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "path_quality.json"))
     a = ap.parse_args(argv)
+    fmm = [] if a.no_fmm else a.fmm
     out = dict(starts=a.starts, maps={}, targets=dict(median=1.05, p90=1.15))
+    if fmm:
+        try:
+            import skfmm  # noqa: F401
+        except ImportError:
+            print("scikit-fmm is not installed (pip install -e .[bench]): no peer",
+                  file=sys.stderr)
+            out["peer_missing"] = "scikit-fmm"
+            fmm = []
     for name in a.maps:
-        out["maps"][name] = run_map(name, MAPS[name](), a.starts)
+        out["maps"][name] = run_map(name, MAPS[name](), a.starts, fmm)
     d = [m["geodesic"] for m in out["maps"].values()]
     out["targets_met"] = dict(
         median=all(m["median"] <= 1.05 for m in d), p90=all(m["p90"] <= 1.15 for m in d),
