@@ -282,11 +282,13 @@ def _segment_validator(ob, si, raster, resolution):
 CHECKERS = ("raster", "lambda", "segment")
 
 
-def run_ompl(env, starts, sp, planner, time_limit, simplify, tol, checker="raster", raster=None):
+def run_ompl(env, starts, sp, planner, time_limit, simplify, tol, checker="raster", raster=None,
+             return_paths=False):
     """Plan each query from scratch with `planner`; `checker`: "raster" (the
     bitmap with exact fallback, `RasterChecker`), "lambda" (a per-state Python
     lambda calling `shapely.contains_xy`) or "segment" (the raster checker plus a
-    vectorised Python motion validator)."""
+    vectorised Python motion validator). `return_paths`: also the paths, `(k, 2)`
+    arrays (`(0, 2)` where no exact solution was found), under "paths"."""
     from ompl import base as ob, geometric as og
 
     lo, hi = env.bounds
@@ -333,7 +335,8 @@ def run_ompl(env, starts, sp, planner, time_limit, simplify, tol, checker="raste
         else:
             paths.append(np.zeros((0, 2)))
     q = len(starts)
-    return dict(planner=planner, simplify=simplify, time_limit_s=time_limit, checker=checker,
+    extra = dict(paths=paths) if return_paths else {}
+    return dict(**extra, planner=planner, simplify=simplify, time_limit_s=time_limit, checker=checker,
                 n_queries=q, setup_s=setup, solve_times_s=[float(t) for t in times],
                 solve_median_s=float(np.median(times)), solve_mean_s=float(np.mean(times)),
                 solve_p90_s=float(np.quantile(times, 0.9)),

@@ -4,10 +4,11 @@ For every map: the geodesic field (the 2-D default, named here `plan="geodesic"`
 geodesic plan, route splits, geodesic families) and the paper's construction
 (`plan="dijkstra"`: normal face fields, exit-centroid cell fields), each rolled out
 from the same random starts (safe stepping, dt = diagonal / 400, every state saved).
-In the same run, the peer users compare with: scikit-fmm's fast-marching distance
-to the goal on a grid of spacing h (default 0.02 m), followed by normalised
-gradient descent (bilinear gradient, steps of min(dt, h) up to the same path
-length, the field rollout's goal tolerance). A trajectory's length is the sum of
+In the same run, the peers users compare with: scikit-fmm's fast-marching distance
+to the goal on grids of spacing h (default 0.02 and 0.1 m), followed by
+normalised gradient descent (bilinear gradient, steps of min(dt, h) up to the
+same path length, the field rollout's goal tolerance), and OMPL's RRT* (default 1
+s per start, the raster validity checker of bench_peers.py, no simplification). A trajectory's length is the sum of
 its chords plus the last state's distance to the goal, over the starts that
 reached it; the ratio divides it by the exact geodesic distance
 (`jf.geodesic_distance`, exact in 2-D: checked against a brute-force visibility
@@ -15,11 +16,12 @@ graph in tests/test_geodesic.py). Also reported: certify, the share of starts
 that reached the goal, trajectories whose saved states or chords leave the free
 space (shapely), and the build (or fast-marching) time.
 
-    python experiments/path_quality.py [--starts 128] [--fmm 0.02 ...] [--no-fmm]
-        [--out experiments/results/path_quality.json]
+    python experiments/path_quality.py [--starts 128] [--fmm 0.02 0.1] [--no-fmm]
+        [--ompl RRTstar] [--ompl-time 1] [--no-ompl] [--out experiments/results/path_quality.json]
 
-Prints one JSON object (also written to `--out`). The peer needs scikit-fmm (`pip
-install -e .[bench]`); without it the peer is left out and the JSON says so.
+Prints one JSON object (also written to `--out`). The peers need scikit-fmm and
+OMPL (`pip install -e .[bench]`); one not installed is left out and the JSON's
+"peer_missing" says so.
 """
 
 from __future__ import annotations
@@ -117,7 +119,29 @@ def run_fmm(env, starts, h, dt, steps, tol, exact) -> dict:
                 outside=outside(env.free, P), **ratios(P, goal, exact, done))
 
 
-def run_map(name, env, n_starts, fmm=(), seed=1):
+def run_ompl(env, starts, planner, time_limit, tol, exact) -> dict:
+    """OMPL's `planner` from scratch per start, `time_limit` seconds each, the
+    raster validity checker of bench_peers.py (exact fallback near obstacles)."""
+    from ompl import util as ou
+
+    from bench_peers import run_ompl as plan_all
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)  # its log lines go to stdout, the JSON's stream
+    o = plan_all(env, starts, exact, planner, time_limit, False, tol, return_paths=True)
+    goal = np.asarray(env.goal, np.float64)
+    ok = np.array([len(p) > 1 and np.linalg.norm(p[-1] - goal) <= tol * (1 + 1e-6)
+                   for p in o["paths"]])
+    T = max(len(p) for p in o["paths"])
+    P = np.full((len(starts), max(T, 1), 2), np.nan)
+    for i, p in enumerate(o["paths"]):
+        P[i, :len(p)] = p
+    bad = sum(1 for p in o["paths"] if len(p) > 1
+              and not shapely.covered_by(shapely.linestrings(p), env.free))
+    return dict(planner=planner, time_limit_s=time_limit, solve_median_s=round(o["solve_median_s"], 3),
+                reached=float(ok.mean()), outside=bad, **ratios(P, goal, exact, ok))
+
+
+def run_map(name, env, n_starts, fmm=(), ompl=None, seed=1):
     starts = maps.sample_free(env, n_starts, seed)
     res = {}
     lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
@@ -141,6 +165,11 @@ def run_map(name, env, n_starts, fmm=(), seed=1):
     for h in fmm:
         res[f"fmm h={h}"] = run_fmm(env, starts, h, dt, 20 * 400, tol, exact)
         print(name, f"fmm h={h}", res[f"fmm h={h}"], file=sys.stderr, flush=True)
+    if ompl is not None:
+        planner, limit = ompl
+        key = f"ompl {planner} {limit:g} s"
+        res[key] = run_ompl(env, starts, planner, limit, tol, exact)
+        print(name, key, res[key], file=sys.stderr, flush=True)
     return res
 
 
@@ -148,9 +177,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--starts", type=int, default=128)
     ap.add_argument("--maps", nargs="*", default=list(MAPS))
-    ap.add_argument("--fmm", type=float, nargs="+", default=[0.02], metavar="H",
-                    help="scikit-fmm grid spacings for the peer (default 0.02)")
-    ap.add_argument("--no-fmm", action="store_true", help="leave the peer out")
+    ap.add_argument("--fmm", type=float, nargs="+", default=[0.02, 0.1], metavar="H",
+                    help="scikit-fmm grid spacings (default 0.02 0.1)")
+    ap.add_argument("--no-fmm", action="store_true", help="leave scikit-fmm out")
+    ap.add_argument("--ompl", default="RRTstar", metavar="PLANNER",
+                    help="OMPL geometric planner (default RRTstar)")
+    ap.add_argument("--ompl-time", type=float, default=1.0, metavar="S",
+                    help="OMPL time limit per start (default 1 s)")
+    ap.add_argument("--no-ompl", action="store_true", help="leave OMPL out")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "path_quality.json"))
     a = ap.parse_args(argv)
     fmm = [] if a.no_fmm else a.fmm
@@ -161,10 +195,19 @@ def main(argv=None):
         except ImportError:
             print("scikit-fmm is not installed (pip install -e .[bench]): no peer",
                   file=sys.stderr)
-            out["peer_missing"] = "scikit-fmm"
+            out["peer_missing"] = ["scikit-fmm"]
             fmm = []
+    ompl = None if a.no_ompl else (a.ompl, a.ompl_time)
+    if ompl is not None:
+        try:
+            from ompl import geometric  # noqa: F401
+        except ImportError:
+            print("OMPL is not installed (pip install -e .[bench]): no OMPL peer",
+                  file=sys.stderr)
+            out["peer_missing"] = out.get("peer_missing", []) + ["ompl"]
+            ompl = None
     for name in a.maps:
-        out["maps"][name] = run_map(name, MAPS[name](), a.starts, fmm)
+        out["maps"][name] = run_map(name, MAPS[name](), a.starts, fmm, ompl)
     d = [m["geodesic"] for m in out["maps"].values()]
     out["targets_met"] = dict(
         median=all(m["median"] <= 1.05 for m in d), p90=all(m["p90"] <= 1.15 for m in d),
