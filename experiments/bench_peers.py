@@ -358,6 +358,25 @@ def bilinear_grad(gx, gy, lo, h, p):
     return np.stack(out, 1)
 
 
+def descend(grad, starts, goal, step, steps, tol):
+    """Normalised gradient descent `x <- x - step grad(x) / |grad(x)|` from `starts
+    (N, 2)` for at most `steps` steps; a row stops within `tol` of `goal`. Returns
+    the states `(N, T, 2)` (stopped rows repeat their last state) and `reached (N,)`."""
+    x = np.array(starts, np.float64)
+    done = np.linalg.norm(x - goal, axis=1) <= tol
+    paths = [x.copy()]
+    for _ in range(steps):
+        g = grad(x)
+        n = np.linalg.norm(g, axis=1, keepdims=True)
+        unit = np.where(n > 0, g / np.where(n > 0, n, 1), 0)
+        x = np.where(done[:, None], x, x - step * unit)
+        done |= np.linalg.norm(x - goal, axis=1) <= tol
+        paths.append(x.copy())
+        if done.all():
+            break
+    return np.stack(paths, 1), done
+
+
 def fmm_precompute(env, h):
     """Distance-to-goal by fast marching on a grid of spacing h, and its gradient."""
     import skfmm
@@ -383,20 +402,9 @@ def run_fmm(env, starts, sp, h, args, tol):
     pts = lo + (hi - lo) * rng.random((args.points, 2))
     _, ev_first, ev = _median_of(lambda: bilinear_grad(gx, gy, lo, h, pts), 3)
     t0 = time.perf_counter()
-    x = np.array(starts, np.float64)
-    paths = [x.copy()]
-    done = np.zeros(len(x), bool)
-    for _ in range(args.steps):
-        g = bilinear_grad(gx, gy, lo, h, x)
-        n = np.linalg.norm(g, axis=1, keepdims=True)
-        step = np.where(n > 0, g / np.where(n > 0, n, 1), 0)
-        x = np.where(done[:, None], x, x - 0.02 * step)
-        done |= np.linalg.norm(x - env.goal, axis=1) <= tol
-        paths.append(x.copy())
-        if done.all():
-            break
+    P, _ = descend(lambda x: bilinear_grad(gx, gy, lo, h, x), starts, env.goal, 0.02,
+                   args.steps, tol)
     descent = time.perf_counter() - t0
-    P = np.stack(paths, 1)
     q = len(starts)
     return dict(h=h, grid=list(d.shape), precompute_s=pre, precompute_first_s=pre_first,
                 memory_mb=mem / 2**20, eval_points_per_s=args.points / ev,

@@ -92,28 +92,17 @@ def run_fmm(env, starts, h, dt, steps, tol, exact) -> dict:
     """scikit-fmm's distance on an h-grid, then normalised gradient descent with
     steps of min(dt, h) (a step longer than a grid cell skips the gradient's
     turns in a door; the step cap grows to cover the same path length)."""
-    from bench_peers import bilinear_grad, fmm_precompute
+    from bench_peers import bilinear_grad, descend, fmm_precompute
 
     t0 = time.perf_counter()
     d, gx, gy, _ = fmm_precompute(env, h)
     pre = time.perf_counter() - t0
     lo = np.asarray(env.bounds[0], np.float64)
     goal = np.asarray(env.goal, np.float64)
-    x = np.array(starts, np.float64)
-    done = np.linalg.norm(x - goal, axis=1) <= tol
-    paths = [x.copy()]
     step_len = min(dt, h)
     t0 = time.perf_counter()
-    for _ in range(int(np.ceil(steps * dt / step_len))):
-        g = bilinear_grad(gx, gy, lo, h, x)
-        n = np.linalg.norm(g, axis=1, keepdims=True)
-        step = np.where(n > 0, g / np.where(n > 0, n, 1), 0)
-        x = np.where(done[:, None], x, x - step_len * step)
-        done |= np.linalg.norm(x - goal, axis=1) <= tol
-        paths.append(x.copy())
-        if done.all():
-            break
-    P = np.stack(paths, 1)
+    P, done = descend(lambda x: bilinear_grad(gx, gy, lo, h, x), starts, goal, step_len,
+                      int(np.ceil(steps * dt / step_len)), tol)
     return dict(h=h, step=step_len, grid=list(d.shape), precompute_s=round(pre, 3),
                 descent_s=round(time.perf_counter() - t0, 3), reached=float(done.mean()),
                 outside=outside(env.free, P), **ratios(P, goal, exact, done))
