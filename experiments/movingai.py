@@ -59,6 +59,7 @@ import shapely  # noqa: E402
 import jax  # noqa: E402
 import jaxfield as jf  # noqa: E402
 from _occupancy_maps import octile_graph  # noqa: E402
+from bench_peers import descend  # noqa: E402
 
 
 def log(*a):
@@ -337,21 +338,13 @@ def run_fmm(grid, groups, sc, free_exact, tol, dt, steps, refine: int = 1):
         phi = np.ma.MaskedArray(np.hypot(centre[..., 0] - g[0], centre[..., 1] - g[1]) - 0.5 * res, ~free)
         dist = skfmm.distance(phi, dx=h)
         gx, gy = masked_gradient(np.ma.filled(dist, 0.0), free, h)
-        x = np.array(sc.starts[q], np.float64)
-        traj = [x.copy()]
-        done = np.linalg.norm(x - g, axis=1) <= tol
-        for _ in range(steps):
+
+        def grad(x, gx=gx, gy=gy):
             f = (x - org) / h - 0.5
-            v = np.stack([_bilinear(gx, f), _bilinear(gy, f)], 1)
-            nv = np.linalg.norm(v, axis=1, keepdims=True)
-            step = np.where(nv > 0, v / np.where(nv > 0, nv, 1), 0)
-            x = np.where(done[:, None], x, x - dt * step)
-            done |= np.linalg.norm(x - g, axis=1) <= tol
-            traj.append(x.copy())
-            if done.all():
-                break
+            return np.stack([_bilinear(gx, f), _bilinear(gy, f)], 1)
+
+        P, _ = descend(grad, sc.starts[q], g, dt, steps, tol)
         t_all += time.perf_counter() - t0
-        P = np.stack(traj, 1)
         for i, qi in enumerate(q):
             paths[qi] = P[i]
     return dict(tool="scikit-fmm", h=h, nodes=list(free.shape), per_query_s=t_all / len(sc),

@@ -157,13 +157,13 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
                                lambda yy: (c, jnp.ones(c.shape, bool)), y)
         k = jax.lax.cond(s < S, lambda: _velocity(geom, params, y, cy), lambda: k)
         ws = jnp.where(s < S, wv[jnp.minimum(s, S - 1)], 0.0)
-        return k, acc + ws * k, speed + ws * _norm(k), ok & oks, cy
+        return k, acc + ws * k, speed + ws * _speed(k), ok & oks, cy
 
     zero = jnp.zeros_like(x)
     _, acc, speed, ok, c_new = jax.lax.fori_loop(
         0, S + 1, stage, (zero, zero, jnp.zeros(c.shape, x.dtype), jnp.ones(c.shape, bool), c))
     x_new = x + (dt / div) * acc
-    agree = _norm(acc) >= STALL * speed
+    agree = _speed(acc) >= STALL * speed
     return x_new, c_new, ok & agree & jnp.all(jnp.isfinite(x_new), axis=1)
 
 
@@ -172,9 +172,10 @@ def _explicit(geom, params, x, c, dt, compact, a, w, div):
 STALL = 0.5
 
 
-def _norm(v):
-    """Row norms, with a finite gradient at 0 (a stage at the goal)."""
-    return jnp.sqrt(jnp.sum(v * v, axis=1) + jnp.finfo(v.dtype).tiny)
+def _speed(v):
+    """Row norms for the stall test only: it decides, it carries no gradient (a
+    reverse pass skips it, and sqrt's gradient at a zero stage never arises)."""
+    return jnp.linalg.norm(jax.lax.stop_gradient(v), axis=1)
 
 
 def _toward_goal(geom, x, dt):
