@@ -12,6 +12,11 @@ their ratio (the target: >= 20), the share of goals for which a goal cell was
 cut, and the time of `Environment.with_goal` (validates the goal only) next to
 re-validating the whole environment (`Environment(free, goal)`).
 
+Both plans are timed (`--plans`, default both): the 2-D default `plan="auto"`
+(geodesic: a full build also splits the cells along the new goal's routes,
+which `with_goal` does not redo, and computes the exact geodesic distance, which
+`with_goal` does redo) and the paper's `plan="dijkstra"`.
+
     python experiments/bench_with_goal.py > with_goal.json
     python experiments/bench_with_goal.py --goals 10
 """
@@ -57,17 +62,17 @@ def cell_goals(env, n: int, seed: int) -> np.ndarray:
     return pts[np.random.default_rng(seed).choice(len(pts), min(n, len(pts)), replace=False)]
 
 
-def run(env, goals, name) -> dict:
+def run(env, goals, name, plan="auto") -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", jf.UnreachableCellsWarning)
-        base = jf.build_field(env, goal=goals[0])
+        base = jf.build_field(env, goal=goals[0], plan=plan)
         jax.block_until_ready(base.params.attractor)
-        jf.build_field(env, goal=goals[1])  # warm-up of both paths
+        jf.build_field(env, goal=goals[1], plan=plan)  # warm-up of both paths
         base.with_goal(goals[1])
         tb, tw, cut = [], [], 0
         for g in goals[2:]:
             t0 = time.perf_counter()
-            f = jf.build_field(env, goal=g)
+            f = jf.build_field(env, goal=g, plan=plan)
             jax.block_until_ready(f.params.attractor)
             tb.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
@@ -84,12 +89,12 @@ def run(env, goals, name) -> dict:
         jf.Environment(env.free, g)
         tv.append(time.perf_counter() - t0)
     b, w = statistics.median(tb), statistics.median(tw)
-    out = dict(map=name, n_cells=int(base.n_cells), goals=len(tb), goal_cells_cut=cut,
+    out = dict(map=name, plan=plan, plan_method=base.info.plan.method, n_cells=int(base.n_cells), goals=len(tb), goal_cells_cut=cut,
                build_median_s=b, with_goal_median_s=w, with_goal_max_s=max(tw),
                speedup=b / w, target_20x=bool(b / w >= 20),
                env_with_goal_median_s=statistics.median(te),
                env_revalidate_median_s=statistics.median(tv))
-    print(f"{name}: {out['n_cells']} cells, build {b * 1e3:.1f} ms, with_goal {w * 1e3:.2f} ms "
+    print(f"{name} ({plan}): {out['n_cells']} cells, build {b * 1e3:.1f} ms, with_goal {w * 1e3:.2f} ms "
           f"({out['speedup']:.1f}x), {cut}/{len(tb)} goals cut a goal cell", file=sys.stderr)
     return out
 
@@ -98,16 +103,21 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--goals", type=int, default=24, help="goals per map (24)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plans", nargs="+", default=["auto", "dijkstra"],
+                    help="plans to time (auto = the 2-D default, geodesic; dijkstra)")
     args = ap.parse_args(argv)
     res = dict(benchmark="bench_with_goal", command=" ".join([os.path.basename(sys.executable), *sys.argv]),
                machine=dict(jax=jax.__version__, cpu_count=os.cpu_count()), maps=[])
-    for kind in ("random-64-64-10", "random-64-64-20", "room-64-64-8"):
-        env = jf.Environment.from_occupancy(mapf_grid(kind, args.seed))
-        res["maps"].append(run(env, cell_goals(env, args.goals + 2, args.seed + 1), kind))
-    env = grid_map(10_000, seed=args.seed)
-    goals = sample_free(env, args.goals // 2 + 2, args.seed + 2)
-    res["maps"].append(run(env, goals, "grid_map(10000)"))
+    for plan in args.plans:
+        for kind in ("random-64-64-10", "random-64-64-20", "room-64-64-8"):
+            env = jf.Environment.from_occupancy(mapf_grid(kind, args.seed))
+            res["maps"].append(run(env, cell_goals(env, args.goals + 2, args.seed + 1), kind, plan))
+        env = grid_map(10_000, seed=args.seed)
+        goals = sample_free(env, args.goals // 2 + 2, args.seed + 2)
+        res["maps"].append(run(env, goals, "grid_map(10000)", plan))
     res["all_20x"] = all(m["target_20x"] for m in res["maps"])
+    for plan in args.plans:
+        res[f"all_20x_{plan}"] = all(m["target_20x"] for m in res["maps"] if m["plan"] == plan)
     json.dump(res, sys.stdout, indent=2)
     sys.stdout.write("\n")
 

@@ -437,6 +437,23 @@ def _peers_compile_span(A):
                 lambda x: f"{x:.1f}") + " s"
 
 
+# --------------------------------------------------------------------- with_goal
+
+WG = "experiments/results/bench_with_goal.json"
+
+
+@figure("with-goal-table", WG)
+def _with_goal_table(A):
+    rows = ["| map | plan | cells | full build | `with_goal` | speedup | goals that cut a goal cell |",
+            "|---|---|---|---|---|---|---|"]
+    for m in A(WG)["maps"]:
+        plan = m["plan"] if m["plan"] == m["plan_method"] else f"{m['plan']} ({m['plan_method']})"
+        rows.append(f"| {m['map']} | {plan} | {m['n_cells']:,} | "
+                    f"{ms(m['build_median_s'])} ms | {ms(m['with_goal_median_s'])} ms | "
+                    f"{m['speedup']:.1f}x | {m['goal_cells_cut']} / {m['goals']} |")
+    return "\n".join(rows)
+
+
 # ------------------------------------------------------------- with_faces, decompositions
 
 WF = "docs/img/bench_with_faces.json"
