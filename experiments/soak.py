@@ -75,11 +75,14 @@ def main(argv=None):
         fin = final[sl]
         inside = shapely.intersects_xy(env.free, fin[:, 0], fin[:, 1])
         near = np.linalg.norm(fin - np.asarray(field.goal), axis=1) <= tol * (1 + 1e-5)
-        ok_hit = (hit[sl] >= 1) & (hit[sl] <= args.steps)
+        # a start already within goal_tol of the goal has arrived at step 0
+        at_goal = np.linalg.norm(starts[sl] - np.asarray(field.goal), axis=1) <= tol
+        ok_hit = np.where(at_goal, hit[sl] == 0, (hit[sl] >= 1) & (hit[sl] <= args.steps))
         chunks.append(dict(chunk=k, n=int(len(fin)), reached=int(reached[sl].sum()),
                            final_outside=int((~inside).sum()),
                            reached_but_not_near_goal=int((reached[sl] & ~near).sum()),
-                           bad_steps_to_goal=int((reached[sl] & ~ok_hit).sum())))
+                           bad_steps_to_goal=int((reached[sl] & ~ok_hit).sum()),
+                           started_at_goal=int(at_goal.sum())))
     # one chunk again with every saved state: chords checked exactly
     sub = starts[: min(args.chunk, 20_000)]
     full = jf.rollout(field, sub, dt=args.dt, steps=args.steps, save_every=10)
@@ -95,6 +98,7 @@ def main(argv=None):
         reached=int(reached.sum()), final_states_outside=sum(c["final_outside"] for c in chunks),
         reached_but_not_near_goal=sum(c["reached_but_not_near_goal"] for c in chunks),
         bad_steps_to_goal=sum(c["bad_steps_to_goal"] for c in chunks),
+        started_at_goal=sum(c["started_at_goal"] for c in chunks),
         chunks=chunks,
         chord_pass=dict(n=int(len(sub)), save_every=10, chords_outside=chords_out,
                         reached=int(np.asarray(full.reached).sum()),

@@ -118,6 +118,28 @@ def test_segment_walk_agrees_with_shapely(clutter):
     assert np.mean(free == truth) > 0.99  # disagreements only where a chord grazes a corner
 
 
+def test_segment_walk_sees_a_chord_grazing_a_corner_through_a_door():
+    """Chords between saved states (save_every=10, dt=0.02) of the soak run
+    (experiments/soak.py) on clutter400: each passes a door that ends at an
+    obstacle corner, on the obstacle's side by less than a float32 ulp (depth
+    3e-7 - 8e-7 at coordinates ~9.4), into the cell beyond the corner. The walk
+    took the door within rounding; the wall it then moves away from must hold
+    the entry point `margin` inside (the entry test)."""
+    env = maps.random_clutter(0, n_obstacles=400)
+    field = jf.build_field(env)
+    a = np.array([[9.385945320129395, 9.789783477783203], [9.382543563842773, 9.788064002990723],
+                  [9.385821342468262, 9.789895057678223]], np.float32)
+    b = np.array([[9.314600944519043, 9.749688148498535], [9.325328826904297, 9.754088401794434],
+                  [9.307280540466309, 9.744224548339844]], np.float32)
+    truth = shapely.covered_by(shapely.linestrings(np.stack([a, b], 1).astype(np.float64)), env.free)
+    assert not truth.any()   # each grazes the corner on the obstacle's side
+    ca, cb = np.asarray(jf.locate(field, a)), np.asarray(jf.locate(field, b))
+    assert np.all(ca >= 0) and np.all(cb >= 0) and np.all(ca != cb)
+    walk = jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0))
+    free = np.asarray(walk(field.geometry, jax.numpy.asarray(a), ca, jax.numpy.asarray(b), cb))
+    assert not free.any()
+
+
 def test_segment_walk_in_3d_box_world():
     bounds = np.array([[0, 4], [0, 4], [0, 4]], float)
     boxes = [np.array([[1, 3], [1, 3], [0, 2.5]], float)]

@@ -125,7 +125,9 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
     `max_cells` cells, or with an endpoint outside the free space, counts as not
     free. The free space's boundary faces (no cell across) count as `locate_tol / 8`
     (8 ulps of the map's coordinates) inside, so that what is called free stays in
-    the exact free space after rounding. Where the segment passes exactly through
+    the exact free space after rounding, and the point where the segment enters a
+    cell must lie that margin inside the cell's walls (the walls it moves away
+    from are nearest there). Where the segment passes exactly through
     a vertex the face of the lowest index among the tied ones is taken
     (conservative at the free space's corners)."""
     # a cell id carries no gradient; nor does this yes/no answer
@@ -138,11 +140,11 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
     margin = geom.locate_tol / 8
 
     def cond(state):
-        cur, k, done, _ = state
+        cur, k, done, _, _ = state
         return ~done & (k < max_cells)
 
     def body(state):
-        cur, k, _, _ = state
+        cur, k, _, _, t_in = state
         safe = jnp.maximum(cur, 0)
         n, o, m = geom.normals[safe], geom.offsets[safe], geom.face_mask[safe]
         wall = geom.neighbor[safe] < 0
@@ -155,9 +157,20 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
         j = jnp.argmin(t_door)
         last = (cur == cb) | (t_door[j] >= 1)   # the segment ends in this cell
         blocked = t_wall < jnp.where(last, 1.0, t_door[j])
+        # a wall the segment moves away from (or along) is nearest where the segment
+        # entered the cell: that point must be `margin` inside it too. Through a door
+        # that ends at an obstacle corner, which of two doors the segment crosses is
+        # decided within rounding: a chord that grazes the corner on the obstacle's
+        # side (by less than an ulp) can pass into the cell beyond the corner, and
+        # only this entry test sees it (the first cell's entry is the start `a`, a
+        # state already checked as the end of an earlier segment, or a given start)
+        away = m & wall & (du <= 0)
+        blocked = blocked | ((k > 0) & jnp.any(away & (room - t_in * du < margin)))
         nxt = geom.neighbor[safe, j]
-        return jnp.where(last | blocked, cur, nxt), k + 1, last | blocked, last & ~blocked
+        return (jnp.where(last | blocked, cur, nxt), k + 1, last | blocked, last & ~blocked,
+                t_door[j])
 
-    init = (jnp.where(ok_ends, ca, -1).astype(jnp.int32), jnp.int32(0), ~ok_ends, jnp.bool_(False))
-    _, _, _, free = jax.lax.while_loop(cond, body, init)
+    init = (jnp.where(ok_ends, ca, -1).astype(jnp.int32), jnp.int32(0), ~ok_ends, jnp.bool_(False),
+            jnp.zeros((), a.dtype))
+    _, _, _, free, _ = jax.lax.while_loop(cond, body, init)
     return free & ok_ends
