@@ -86,8 +86,9 @@ def _replan(field: Field, cx: CellComplex, extra_options: dict, seconds: dict) -
     host = list(plan_arrays(cx, plan, face_slot, geom.max_faces, geom.n_cells))
     att, vectors = pad_params(geom, shift(default_attractors(cx, plan), info.origin), vectors)
     host += [vectors, att]
-    nb_, slot_, ex_, kind_, fv_, att_ = to_device(host, field.dtype)
-    geom = dataclasses.replace(geom, neighbor=nb_, face_slot=slot_, exit_face=ex_, cell_kind=kind_)
+    nb_, co_, slot_, ex_, kind_, fv_, att_ = to_device(host, field.dtype)
+    geom = dataclasses.replace(geom, neighbor=nb_, face_corner=co_, face_slot=slot_, exit_face=ex_,
+                               cell_kind=kind_)
     params = dataclasses.replace(field.params, face_vectors=fv_, attractor=att_)
     options = dict(info.options)
     options.update(extra_options)
@@ -176,7 +177,7 @@ def _regoal(field: Field, cx: CellComplex, plan, env, goal_radius, seconds) -> F
     """`pack(cx, plan, grid=<field's grid>)` for a complex with the cells of `field`:
     the arrays that only depend on the cells (normals, offsets, masks, the location
     grid) are kept on the device and only those that depend on the goal and the
-    plan are made and sent (one transfer of 9 small arrays instead of 20: most of
+    plan are made and sent (one transfer of 10 small arrays instead of 21: most of
     a re-goal of a small map). The values are the ones `pack_geometry` computes;
     `tests/test_goals.py` checks every array against a full build."""
     t0 = time.perf_counter()
@@ -184,15 +185,15 @@ def _regoal(field: Field, cx: CellComplex, plan, env, goal_radius, seconds) -> F
     origin = field.info.origin
     C, F = geom.normals.shape[:2]  # padded cell rows, as packed
     slot, vectors, _ = face_slots(cx, plan)
-    neighbor, slot_, exit_face, kind = plan_arrays(cx, plan, slot, F, C)
+    neighbor, corner, slot_, exit_face, kind = plan_arrays(cx, plan, slot, F, C)
     weight, goal_radius = goal_weights(cx, plan, C, F, goal_radius)
     bounds = cx.bounds
     att, fv = pad_params(geom, shift(default_attractors(cx, plan), origin), vectors)
-    host = [weight, neighbor, slot_, exit_face, kind, shift(plan.goal, origin), np.float64(goal_radius),
-            att, fv]
-    w_, nb_, sl_, ex_, kd_, g_, gr_, att_, fv_ = to_device(host, field.dtype)
-    geom = dataclasses.replace(geom, face_weight=w_, neighbor=nb_, face_slot=sl_, exit_face=ex_,
-                               cell_kind=kd_, goal=g_, goal_radius=gr_)
+    host = [weight, neighbor, corner, slot_, exit_face, kind, shift(plan.goal, origin),
+            np.float64(goal_radius), att, fv]
+    w_, nb_, co_, sl_, ex_, kd_, g_, gr_, att_, fv_ = to_device(host, field.dtype)
+    geom = dataclasses.replace(geom, face_weight=w_, neighbor=nb_, face_corner=co_, face_slot=sl_,
+                               exit_face=ex_, cell_kind=kd_, goal=g_, goal_radius=gr_)
     seconds["pack"] = time.perf_counter() - t0
     info = FieldInfo(complex=cx, plan=plan, environment=env, bounds=bounds, build_seconds=seconds,
                      options=dict(goal_radius=float(goal_radius),

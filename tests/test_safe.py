@@ -118,19 +118,23 @@ def test_segment_walk_agrees_with_shapely(clutter):
     assert np.mean(free == truth) > 0.99  # disagreements only where a chord grazes a corner
 
 
-def test_segment_walk_sees_a_chord_grazing_a_corner_through_a_door():
+def test_segment_walk_sees_chords_grazing_a_corner_through_doors():
     """Chords between saved states (save_every=10, dt=0.02) of the soak run
-    (experiments/soak.py) on clutter400: each passes a door that ends at an
-    obstacle corner, on the obstacle's side by less than a float32 ulp (depth
-    3e-7 - 8e-7 at coordinates ~9.4), into the cell beyond the corner. The walk
-    took the door within rounding; the wall it then moves away from must hold
-    the entry point `margin` inside (the entry test)."""
+    (experiments/soak.py) on clutter400, each passing an obstacle corner on the
+    obstacle's side by less than a float32 ulp (depth 2e-8 - 8e-7 at coordinates
+    ~9.4), across a door that ends at the corner: which face at the corner the
+    chord crosses is decided within rounding. The first three entered the cell
+    beyond the corner outside one of its walls (the entry test sees them); the
+    last two went from door to door, skipping the cells that hold the corner's
+    walls (the corner test: `face_corner`)."""
     env = maps.random_clutter(0, n_obstacles=400)
     field = jf.build_field(env)
     a = np.array([[9.385945320129395, 9.789783477783203], [9.382543563842773, 9.788064002990723],
-                  [9.385821342468262, 9.789895057678223]], np.float32)
+                  [9.385821342468262, 9.789895057678223], [6.72545862197876, 9.751593589782715],
+                  [6.718563079833984, 9.7420015335083]], np.float32)
     b = np.array([[9.314600944519043, 9.749688148498535], [9.325328826904297, 9.754088401794434],
-                  [9.307280540466309, 9.744224548339844]], np.float32)
+                  [9.307280540466309, 9.744224548339844], [6.795454978942871, 9.717452049255371],
+                  [6.788423538208008, 9.726236343383789]], np.float32)
     truth = shapely.covered_by(shapely.linestrings(np.stack([a, b], 1).astype(np.float64)), env.free)
     assert not truth.any()   # each grazes the corner on the obstacle's side
     ca, cb = np.asarray(jf.locate(field, a)), np.asarray(jf.locate(field, b))
@@ -138,6 +142,9 @@ def test_segment_walk_sees_a_chord_grazing_a_corner_through_a_door():
     walk = jax.vmap(segment_free, in_axes=(None, 0, 0, 0, 0))
     free = np.asarray(walk(field.geometry, jax.numpy.asarray(a), ca, jax.numpy.asarray(b), cb))
     assert not free.any()
+    # the corners are flagged where the free space's boundary has them
+    corner = np.asarray(field.geometry.face_corner)
+    assert corner.any() and not (corner & ~np.asarray(field.geometry.face_mask)).any()
 
 
 def test_segment_walk_in_3d_box_world():

@@ -95,6 +95,8 @@ def load_field(path) -> Field:
         if "geometry/grid_edges" not in data:  # written before breakpoint grids: uniform
             n = data["geometry/normals"]
             data["geometry/grid_edges"] = np.zeros((n.shape[2], 0), n.dtype)
+        if "geometry/face_corner" not in data:  # written before the corner flags
+            data["geometry/face_corner"] = np.zeros(data["geometry/face_mask"].shape, bool)
         geom = FieldGeometry(**{f.name: jnp.asarray(data["geometry/" + f.name]) for f in fields(FieldGeometry)})
         params = FieldParams(**{f.name: jnp.asarray(data["params/" + f.name]) for f in fields(FieldParams)})
     except KeyError as e:

@@ -127,7 +127,10 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
     (8 ulps of the map's coordinates) inside, so that what is called free stays in
     the exact free space after rounding, and the point where the segment enters a
     cell must lie that margin inside the cell's walls (the walls it moves away
-    from are nearest there). Where the segment passes exactly through
+    from are nearest there), and a door is not passed within the margin of an end
+    that is a corner of the free space (`face_corner`: which face at such a corner
+    the segment crosses is decided within rounding). Where the segment passes
+    exactly through
     a vertex the face of the lowest index among the tied ones is taken
     (conservative at the free space's corners)."""
     # a cell id carries no gradient; nor does this yes/no answer
@@ -166,6 +169,22 @@ def segment_free(geom: FieldGeometry, a, ca, b, cb, max_cells: int = SEGMENT_CEL
         # state already checked as the end of an earlier segment, or a given start)
         away = m & wall & (du <= 0)
         blocked = blocked | ((k > 0) & jnp.any(away & (room - t_in * du < margin)))
+        # and a door is not passed within the margin of an end that is a corner of
+        # the free space (2-D: face j runs from the cell's vertex j to j + 1; the
+        # faces before and after it meet it there): which of the faces at such a
+        # corner the segment crosses is decided within rounding, and the cells
+        # around it that hold the corner's walls could be skipped
+        if n.shape[-1] == 2:   # face_corner is all False in other dimensions
+            corner = geom.face_corner[safe]
+            cnt = jnp.sum(m)
+            before, after = (j + cnt - 1) % cnt, (j + 1) % cnt
+            room_out = room - t_door[j] * du   # each face's room where the segment leaves
+
+            def near(f):  # the exit point within the margin of the corner face j shares with f
+                sin = jnp.abs(n[j, 0] * n[f, 1] - n[j, 1] * n[f, 0])
+                return jnp.abs(room_out[f]) < margin * sin
+
+            blocked = blocked | (~last & ((corner[j] & near(before)) | (corner[after] & near(after))))
         nxt = geom.neighbor[safe, j]
         return (jnp.where(last | blocked, cur, nxt), k + 1, last | blocked, last & ~blocked,
                 t_door[j])

@@ -301,20 +301,38 @@ def _breakpoints(cx: CellComplex, max_buckets: int, per_axis: int = 64, per_cell
 def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: int,
                 rows: int | None = None):
     """The padded arrays of `FieldGeometry` that change with the plan (host side):
-    `neighbor (C, F)`, `face_slot (C, F)`, `exit_face (C,)` and `cell_kind (C,)`
-    (intermediate, goal or unreachable; constant cell fields are set by
-    `params.apply_families`), with `rows` >= C cell rows (padded cells unreachable)."""
+    `neighbor (C, F)`, `face_corner (C, F)`, `face_slot (C, F)`, `exit_face (C,)` and
+    `cell_kind (C,)` (intermediate, goal or unreachable; constant cell fields are set
+    by `params.apply_families`), with `rows` >= C cell rows (padded cells
+    unreachable). `face_corner` follows the neighbours: a closed door's ends are
+    corners of the free space too."""
     C, F = cx.n_cells, int(max_faces)
     R = C if rows is None else int(rows)
     fc, fl = cx.face_cell, cx.face_local
     neighbor = np.full((R, F), -1, dtype=np.int64)
     slot = np.zeros((R, F), dtype=np.int64)
+    corner = np.zeros((R, F), dtype=bool)
     neighbor[fc, fl] = cx.face_neighbor
     slot[fc, fl] = face_slot
+    corner[fc, fl] = boundary_corners(cx)
     kind = np.full(R, CELL_UNREACHABLE, dtype=np.int64)
     kind[:C] = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
     kind[plan.goal_cell] = CELL_GOAL
-    return neighbor, slot, pad_rows(plan.exit_face, R, -1), kind
+    return neighbor, corner, slot, pad_rows(plan.exit_face, R, -1), kind
+
+
+def boundary_corners(cx: CellComplex) -> np.ndarray:
+    """`(E,)` bool per face row of a 2-D complex: its first vertex (face k of a cell
+    runs from the cell's vertex k to k + 1) is an end of some face with no cell
+    across, i.e. a corner of the free space's boundary (bitwise-equal coordinates).
+    All False in other dimensions."""
+    if cx.dim != 2 or len(cx.face_neighbor) == 0:
+        return np.zeros(len(cx.face_neighbor), dtype=bool)
+    v = np.ascontiguousarray(cx.vertex, dtype=np.float64) + 0.0   # -0.0 == 0.0
+    keys = v.view(np.dtype((np.void, v.dtype.itemsize * 2))).ravel()
+    wall = np.flatnonzero(cx.face_neighbor < 0)
+    ends = np.concatenate([keys[wall], keys[cx._next_vertex[wall]]])
+    return np.isin(keys, ends)
 
 
 def _cols(a, cols: int, fill):
@@ -391,7 +409,7 @@ def pack_geometry(
     normals[fc, fl] = cx.face_normal
     offsets[fc, fl] = cx.face_offset if origin is None else cx.face_offset - cx.face_normal @ origin
     mask[fc, fl] = True
-    neighbor, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F, n_cells)
+    neighbor, corner, slot, exit_face, kind = plan_arrays(cx, plan, face_slot, F, n_cells)
     goal = plan.goal
     weight, goal_radius = goal_weights(cx, plan, n_cells, F, goal_radius)
     bounds = cx.bounds
@@ -399,13 +417,13 @@ def pack_geometry(
         grid = build_grid(cx, buckets_per_cell=buckets_per_cell)
     scale = float(np.max(np.abs(shift(bounds, origin)))) or 1.0
     tol = 64 * float(np.finfo(dtype).eps) * scale
-    names = ("normals", "offsets", "face_mask", "face_weight", "neighbor", "face_slot",
+    names = ("normals", "offsets", "face_mask", "face_weight", "neighbor", "face_corner", "face_slot",
              "exit_face", "cell_kind", "goal", "goal_radius", "locate_tol", "grid_lo",
              "grid_inv_h", "grid_shape", "grid_strides", "grid_cells", "grid_overflow",
              "grid_edges")
     cells, over, edges = _bucket_grid(grid, n_cells)
     edges = edges if origin is None else edges - origin[:, None]
-    host = (normals, offsets, mask, weight, neighbor, slot, exit_face, kind, shift(goal, origin),
+    host = (normals, offsets, mask, weight, neighbor, corner, slot, exit_face, kind, shift(goal, origin),
             np.float64(goal_radius), np.float64(tol), shift(grid["lo"], origin), grid["inv_h"],
             grid["shape"], grid["strides"], cells, over, edges)
     geom = FieldGeometry(**dict(zip(names, to_device(host, dtype))))

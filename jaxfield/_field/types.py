@@ -43,6 +43,10 @@ class FieldGeometry:
             `1 / (offset - normal . goal)` in the goal cell (so the regions of
             influence there are the cones from the goal over each face), 0 padded.
         neighbor: `(C, F)` int32 cell across each face, -1 on the boundary.
+        face_corner: `(C, F)` bool, the face's first vertex lies on the free
+            space's boundary (an end of a face with no cell across; 2-D, False in
+            other dimensions): the segment walk refuses to pass a door within
+            its margin of such a corner.
         face_slot: `(C, F)` int32 row of `FieldParams.face_vectors` used by each
             face; the two cells of a face the plan crosses share one row.
         exit_face: `(C,)` int32 exit face, -1 for the goal cell and unreachable cells.
@@ -70,6 +74,7 @@ class FieldGeometry:
     face_mask: jax.Array
     face_weight: jax.Array
     neighbor: jax.Array
+    face_corner: jax.Array
     face_slot: jax.Array
     exit_face: jax.Array
     cell_kind: jax.Array
