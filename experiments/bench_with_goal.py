@@ -89,7 +89,8 @@ def run(env, goals, name, plan="auto") -> dict:
         jf.Environment(env.free, g)
         tv.append(time.perf_counter() - t0)
     b, w = statistics.median(tb), statistics.median(tw)
-    out = dict(map=name, plan=plan, plan_method=base.info.plan.method, n_cells=int(base.n_cells), goals=len(tb), goal_cells_cut=cut,
+    out = dict(map=name, plan=plan, plan_method=base.info.plan.method, n_cells=int(base.n_cells),
+               goals=len(tb), goal_cells_cut=cut,
                build_median_s=b, with_goal_median_s=w, with_goal_max_s=max(tw),
                speedup=b / w, target_20x=bool(b / w >= 20),
                env_with_goal_median_s=statistics.median(te),

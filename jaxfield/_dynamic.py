@@ -30,7 +30,7 @@ from ._field.assemble import pack
 from ._field.pack import goal_weights, grid_of, plan_arrays, regrid, shift, to_device
 from ._field.params import apply_families, default_attractors, face_slots, pad_params
 from ._field.types import Field, FieldInfo, FieldParams, register_method
-from ._geometry.complex import CellComplex
+from ._geometry.complex import CellComplex, row_keys
 from ._geometry.decompose import decompose_polygons
 from ._geometry.env import Environment
 from ._plan import make_plan
@@ -153,16 +153,14 @@ def _faces_in(src: CellComplex, faces, dst: CellComplex) -> list[tuple[int, int]
         return []
     if src is dst:
         return sorted(_canonical(dst, f) for f in faces)
-    nxt = dst._next_vertex
-    e = np.ascontiguousarray(np.concatenate([dst.vertex, dst.vertex[nxt]], axis=1) + 0.0)
-    keys = e.view(np.dtype((np.void, 32))).ravel()
+    keys = row_keys(np.concatenate([dst.vertex, dst.vertex[dst._next_vertex]], axis=1))
     order = np.argsort(keys)
     skeys = keys[order]
     out = []
     for c, j in faces:
         r = src.face_start[c] + j
         a, b = src.vertex[r], src.vertex[src._next_vertex[r]]
-        k = np.ascontiguousarray(np.concatenate([a, b]) + 0.0).view(np.dtype((np.void, 32)))
+        k = row_keys(np.concatenate([a, b])[None])
         i = int(np.searchsorted(skeys, k[0]))
         if i >= len(skeys) or skeys[i] != k[0]:
             raise GoalError(

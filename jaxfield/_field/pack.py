@@ -314,25 +314,11 @@ def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: i
     corner = np.zeros((R, F), dtype=bool)
     neighbor[fc, fl] = cx.face_neighbor
     slot[fc, fl] = face_slot
-    corner[fc, fl] = boundary_corners(cx)
+    corner[fc, fl] = cx.boundary_corners()
     kind = np.full(R, CELL_UNREACHABLE, dtype=np.int64)
     kind[:C] = np.where(plan.reachable, CELL_INTERMEDIATE, CELL_UNREACHABLE)
     kind[plan.goal_cell] = CELL_GOAL
     return neighbor, corner, slot, pad_rows(plan.exit_face, R, -1), kind
-
-
-def boundary_corners(cx: CellComplex) -> np.ndarray:
-    """`(E,)` bool per face row of a 2-D complex: its first vertex (face k of a cell
-    runs from the cell's vertex k to k + 1) is an end of some face with no cell
-    across, i.e. a corner of the free space's boundary (bitwise-equal coordinates).
-    All False in other dimensions."""
-    if cx.dim != 2 or len(cx.face_neighbor) == 0:
-        return np.zeros(len(cx.face_neighbor), dtype=bool)
-    v = np.ascontiguousarray(cx.vertex, dtype=np.float64) + 0.0   # -0.0 == 0.0
-    keys = v.view(np.dtype((np.void, v.dtype.itemsize * 2))).ravel()
-    wall = np.flatnonzero(cx.face_neighbor < 0)
-    ends = np.concatenate([keys[wall], keys[cx._next_vertex[wall]]])
-    return np.isin(keys, ends)
 
 
 def _cols(a, cols: int, fill):

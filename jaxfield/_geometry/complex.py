@@ -251,6 +251,17 @@ class CellComplex:
         bad = (t > 1e-9) & (t < 1 - 1e-9)
         return pi[bad], b[ei[bad]]
 
+    def boundary_corners(self) -> np.ndarray:
+        """`(E,)` bool per face row of a 2-D complex: its first vertex (face k of a
+        cell runs from the cell's vertex k to k + 1) is an end of some face with no
+        cell across, i.e. a corner of the free space's boundary (bitwise-equal
+        coordinates). All False in other dimensions."""
+        if self.dim != 2 or len(self.face_neighbor) == 0:
+            return np.zeros(len(self.face_neighbor), dtype=bool)
+        keys = row_keys(self.vertex)
+        wall = np.flatnonzero(self.face_neighbor < 0)
+        return np.isin(keys, np.concatenate([keys[wall], keys[self._next_vertex[wall]]]))
+
     def _check_no_t_junctions(self) -> None:
         """Refuse a vertex lying strictly inside a boundary-marked edge (2-D)."""
         vi, fi = self.t_junctions()
@@ -324,6 +335,13 @@ class CellComplex:
                 face_centroids = sums / np.diff(fvs)[:, None]
             cx.__dict__["face_centroids"] = np.asarray(face_centroids, dtype=np.float64)
         return cx
+
+
+def row_keys(a: np.ndarray) -> np.ndarray:
+    """One bitwise key per row of a float array (-0.0 counted as 0.0): rows compare
+    equal exactly when their coordinates do (for `np.isin`, `np.unique`, sorting)."""
+    a = np.ascontiguousarray(np.asarray(a, dtype=np.float64) + 0.0)
+    return a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
 
 
 class _FaceVertexTable:

@@ -30,7 +30,7 @@ import numpy as np
 import shapely
 
 from .._errors import DecompositionError, GoalError
-from .complex import CellComplex
+from .complex import CellComplex, row_keys
 from .decompose import (
     GOAL_CELL_REL_SIZE,
     GOAL_KEEP_REL_CLEARANCE,
@@ -114,8 +114,7 @@ def boundary_distance(cx: CellComplex, point) -> float:
 
 def _edge_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """One bitwise key per directed edge a[i] -> b[i] (-0.0 normalised)."""
-    e = np.ascontiguousarray(np.concatenate([a, b], axis=1) + 0.0)
-    return e.view(np.dtype((np.void, e.dtype.itemsize * 4))).ravel()
+    return row_keys(np.concatenate([a, b], axis=1))
 
 
 def _rows(cx: CellComplex, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
