@@ -454,6 +454,24 @@ def _with_goal_table(A):
     return "\n".join(rows)
 
 
+# ------------------------------------------------------------------ corner margin
+
+CM = "experiments/results/corner_margin.json"
+
+
+@figure("corner-margin-table", CM)
+def _corner_margin(A):
+    rows = ["| map | `geodesic_margin` | closest pass to the boundary (diagonals) | length / shortest, median (p90) | dt = diagonal / 100: reached, halted, wall |",
+            "|---|---|---|---|---|"]
+    for name, per in A(CM)["maps"].items():
+        for margin, r in per.items():
+            fine, coarse = r["dt_diag/400"], r["dt_diag/100"]
+            rows.append(f"| {name} | {margin} | {r['clearance']['min']:.1e} | "
+                        f"{fine['length_median']:.3f} ({fine['length_p90']:.3f}) | "
+                        f"{coarse['success'] * 100:.1f} %, {coarse['halted']}, {sec(coarse['wall_s'])} s |")
+    return "\n".join(rows)
+
+
 # ------------------------------------------------------------- with_faces, decompositions
 
 WF = "docs/img/bench_with_faces.json"

@@ -81,6 +81,35 @@ def test_corner_hugging_field_is_safe(clutter_starts, clutter):
     assert int(np.asarray(r.shortened).sum()) > 0
 
 
+@pytest.fixture(scope="module")
+def spiral():
+    env = maps.spiral(0)
+    lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
+    return env, float(np.linalg.norm(hi - lo)), maps.sample_free(env, 64, seed=3)
+
+
+@pytest.mark.parametrize("margin, passes", [pytest.param(0.05, False, marks=pytest.mark.slow), (None, True)])
+def test_default_geodesic_field_keeps_trajectories_off_corners(spiral, margin, passes):
+    """Where a crossed face meets a wall at an obstacle corner, face vectors within
+    `geodesic_margin` of the face (and of the wall) make the flow contract into the
+    corner. With 0.05 (the old default) the spiral's trajectories passed its corners
+    4e-6 to 8e-5 diagonals away, closer than a coarse step can follow (5 of these
+    64 starts halted at dt = diagonal / 100, after every retry level at every step
+    near the corner: ~80x the default's wall time); the default keeps them >= 1e-4
+    diagonals off, and every start arrives at the coarse step (the old margin's
+    case is `slow`: it bites, and it is slow)."""
+    env, diag, starts = spiral
+    opts = None if margin is None else dict(geodesic_margin=margin)
+    field = jf.build_field(env, field_options=opts)
+    fine = jf.rollout(field, starts[:16], dt=diag / 1000, steps=8000, save_every=4)
+    P = np.asarray(fine.positions, np.float64).reshape(-1, 2)
+    clearance = float(shapely.distance(shapely.points(P), env.free.boundary).min()) / diag
+    coarse = jf.rollout(field, starts, dt=diag / 100, steps=1200)
+    ok = bool(np.asarray(coarse.reached).all()) and not np.asarray(coarse.halted).any()
+    assert (clearance >= 1e-4 and ok) == passes, (clearance, np.asarray(coarse.halted).sum())
+    assert chords_outside(env.free, coarse.positions) == 0
+
+
 def test_rows_that_cannot_move_are_reported_halted(clutter_starts, clutter):
     """At exit_point=0 the attractor is the obstacle's corner itself (Proposition
     2's margin is 0, the field is not certified): trajectories run into corners,

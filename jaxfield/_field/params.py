@@ -75,7 +75,7 @@ __all__ = ["FACE_FIELDS", "CELL_FIELDS", "DEFAULT_OPTIONS", "face_slots", "defau
 FACE_FIELDS = ("geodesic", "normal", "toward-exit", "away-from-exit", "centroid")
 CELL_FIELDS = ("geodesic", "exit-centroid", "exit-point", "beyond-exit", "constant")
 DEFAULT_OPTIONS = dict(margin=0.2, exit_point=0.25, depth=0.25, constant_distance=100.0,
-                       clearance=0.05, geodesic_margin=0.05, offset=0.002)
+                       clearance=0.05, geodesic_margin=0.15, offset=0.002)
 
 
 def face_slots(cx: CellComplex, plan: Plan):
