@@ -103,6 +103,15 @@ def _check_field_properties(env, method, seed):
         # a vertical decomposition can be far thinner than the map)
         local = [np.delete(cx.offsets[k] - cx.normals[k] @ x0, f).min()
                  for k, f in ((c, j), (m, int(cx.neighbor_faces[c][j])))]
+        if m == field.info.plan.goal_cell:
+            # the goal cell's face distances are weighted by 1 / (the goal's distance
+            # to the face): its blend turns within (nearest other weighted distance) /
+            # (the entry face's weight) of the entry face, which a goal near that face
+            # makes far thinner than the cell (a goal 0.008 from it: 4e-3 at 2.2 away)
+            f = int(cx.neighbor_faces[c][j])
+            w = np.asarray(field.geometry.face_weight[m])[:len(cx.offsets[m])]
+            rho = w * (cx.offsets[m] - cx.normals[m] @ x0)
+            local.append(np.delete(rho, f).min() / w[f])
         h = 1e-4 * min(min(local), np.linalg.norm(b - a))
         u = cx.normals[c][j] + 0.3 * rng.normal(size=2)
         u /= np.linalg.norm(u)
