@@ -118,6 +118,23 @@ def test_misaligned_disc_stays_within_the_margin(trap):
     assert 0 <= out <= model.margin
 
 
+def test_robot_whose_step_rounds_away_is_reported_halted(trap, tracked):
+    """A step that leaves the pose exactly as it was (here dt = 1e-9 in float32:
+    every increment rounds away) leaves it so at every later step: such rows are
+    `halted`, not reached, and stepping ends for them. With noise the next step
+    differs, so nothing halts; in a normal run nothing does either."""
+    env, envi, field, model = trap
+    pts = sample_free(envi, 4, seed=7, margin=1e-2)
+    poses = np.c_[pts, np.full(4, 2.0)]         # |theta| >= 1: 4e-9 rad rounds away too
+    r = nh.track(field, poses, model, dt=1e-9, steps=STEPS)
+    assert field.dtype == np.float32
+    assert np.asarray(r.halted).all() and not np.asarray(r.reached).any()
+    np.testing.assert_array_equal(np.asarray(r.positions)[:, -1], np.asarray(r.positions)[:, 0])
+    noisy = nh.track(field, poses, model, dt=1e-9, steps=20, noise=(0.1, 0.1))
+    assert not np.asarray(noisy.halted).any()
+    assert not np.asarray(tracked[-1].halted).any()
+
+
 def test_track_errors(trap):
     env, envi, field, model = trap
     with pytest.raises(nh.TrackingError, match="shape"):

@@ -183,6 +183,8 @@ class TrackRollout(Rollout):
             interval (noise included); zeros once a trajectory has reached the goal.
         heading_error: `(N, T+1)` `wrap(theta_V - theta)` at the saved poses (NaN
             where the field is undefined, e.g. at the goal).
+        halted: `(N,)` bool (inherited): without noise, a robot whose step left
+            its pose exactly as it was, short of the goal; it would stay there.
     """
 
     inputs: jax.Array = None
@@ -270,7 +272,7 @@ def _step(geom, params, model, q, c, dt, noise):
 
     _, acc = jax.lax.fori_loop(0, 3, stage, (k1, k1))
     q_new = q + (dt / 6) * acc
-    return q_new, _cells(geom, q_new[:, :2], c), u1, e1
+    return q_new, _cells(geom, q_new[:, :2], c), u1, e1, (dt / 6) * acc
 
 
 def _heading_error(geom, params, model, q, c):
@@ -278,13 +280,22 @@ def _heading_error(geom, params, model, q, c):
 
 
 def _substeps(geom, params, model, q, c, dt, noise, n, u):
-    """n RK4 steps of dt / n (`n` traced); the heading error at the end."""
+    """n RK4 steps of dt / n (`n` traced); the heading error at the end.
+
+    The substeps' increments are summed apart from `q` and added to it once: a
+    slow robot's step of dt / 512 (v = 1.4 mm/s near a vertex where the field
+    turns fast) moves less than half an ulp of float32 coordinates of 17 m, so
+    added to the pose one by one they all rounded away and the robot froze."""
     h = dt / n.astype(q.dtype)
 
-    def body(_, qc):
-        return _step(geom, params, model, qc[0], qc[1], h, noise)[:2]
+    def body(_, state):
+        d, cc = state
+        _, c1, _, _, inc = _step(geom, params, model, q + d, cc, h, noise)
+        return d + inc, c1
 
-    q1, c1 = jax.lax.fori_loop(0, n, body, (q, c))
+    d, _ = jax.lax.fori_loop(0, n, body, (jnp.zeros_like(q), c))
+    q1 = q + d
+    c1 = _cells(geom, q1[:, :2], c)
     return q1, c1, u, _heading_error(geom, params, model, q1, c1)
 
 
@@ -298,7 +309,7 @@ def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
     those rows only (the levels share one compiled substep loop). Only `active`
     rows (not yet at the goal, where the heading reference degenerates) are redone."""
     refine = REFINE if refine is None else refine
-    q1, c1, u, e0 = _step(geom, params, model, q, c, dt, noise)
+    q1, c1, u, e0, _ = _step(geom, params, model, q, c, dt, noise)
     e1 = _heading_error(geom, params, model, q1, c1)
     tol = 1e-8 if q.dtype == jnp.float64 else 1e-5
     n_rows = q.shape[0]
@@ -317,9 +328,19 @@ def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
             # steps of rows far from the goal (|e| ~ 1e-3), for nothing
             tol_i = tol + 16.0 * prev[i] * jnp.finfo(q.dtype).eps * (1.0 + jnp.abs(q[:, 2]))
         grew = active & jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + tol_i)
-        redo = lambda qq, cc, nn, uu: _substeps(geom, params, model, qq, cc, dt, nn,  # noqa: E731
-                                                levels[i], uu)
-        return on_subset(grew, redo, (q, c, noise, u), (q1, c1, u, e1),
+
+        def redo(qq, cc, nn, uu, q1b, c1b, e1b):
+            qs, cs, us, es = _substeps(geom, params, model, qq, cc, dt, nn, levels[i], uu)
+            # substeps that all round away (a slow robot's dt / 512 moves less than
+            # half an ulp of its coordinates) leave the pose exactly as it was, and
+            # |e| then "did not grow": taken, that froze a float32 robot for good
+            # (office map, 0.6 mm from a vertex where the field turns ~900 rad/m,
+            # v = 1.4 mm/s). Keep the previous attempt instead
+            moved = jnp.any(qs != qq, axis=1)
+            return (jnp.where(moved[:, None], qs, q1b), jnp.where(moved, cs, c1b), us,
+                    jnp.where(moved, es, e1b))
+
+        return on_subset(grew, redo, (q, c, noise, u, q1, c1, e1), (q1, c1, u, e1),
                          size=max(8, n_rows // 16))
 
     if refine:
@@ -339,17 +360,24 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, s
     hit0 = jnp.where(reached0, 0, -1).astype(jnp.int32)
     dtype = poses.dtype
 
+    deterministic = jnp.all(noise_scale == 0)
+
     def step(carry, k):
-        q, c, reached, hit, key = carry
+        q, c, reached, hit, key, halted = carry
         key, sub = jax.random.split(key)
         noise = noise_scale * jax.random.normal(sub, (n, 2), dtype)
-        q1, c1, u = _safe_step(geom, params, model, q, c, dt, noise, ~reached, refine)
-        q1 = jnp.where(reached[:, None], q, q1)
-        c1 = jnp.where(reached, c, c1)
-        u = jnp.where(reached[:, None], 0.0, u)
-        now = jnp.linalg.norm(q1[:, :2] - geom.goal, axis=1) <= goal_tol
+        done = reached | halted
+        q1, c1, u = _safe_step(geom, params, model, q, c, dt, noise, ~done, refine)
+        q1 = jnp.where(done[:, None], q, q1)
+        c1 = jnp.where(done, c, c1)
+        u = jnp.where(done[:, None], 0.0, u)
+        now = ~halted & (jnp.linalg.norm(q1[:, :2] - geom.goal, axis=1) <= goal_tol)
         hit = jnp.where(~reached & now, k + 1, hit)
-        return (q1, c1, reached | now, hit, key), u
+        # a pose the step left exactly as it was (without noise) stays so at every
+        # later step: the robot is stuck short of the goal (e.g. where its step
+        # rounds to nothing); it is reported (`halted`), not stepped on
+        halted = halted | (deterministic & ~done & ~now & jnp.all(q1 == q, axis=1))
+        return (q1, c1, reached | now, hit, key, halted), u
 
     def chunk(carry, k0):
         carry, us = jax.lax.scan(step, carry, k0 + jnp.arange(save_every, dtype=jnp.int32))
@@ -362,14 +390,14 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, s
 
     def more(state):
         k, carry = state[0], state[1]
-        return (k < jnp.minimum(limit, n_saved)) & ~jnp.all(carry[2])
+        return (k < jnp.minimum(limit, n_saved)) & ~jnp.all(carry[2] | carry[5])
 
     def body(state):
         k, carry, qs, cs, us = state
         carry, u = chunk(carry, k * save_every)
         return k + 1, carry, qs.at[k].set(carry[0]), cs.at[k].set(carry[1]), us.at[k].set(u)
 
-    carry0 = (poses, c0, reached0, hit0, key)
+    carry0 = (poses, c0, reached0, hit0, key, jnp.zeros(n, bool))
     k, carry, qs, cs, us = jax.lax.while_loop(more, body, (jnp.int32(0), carry0, qs, cs, us))
     later = (jnp.arange(n_saved) >= k)[:, None]
     qs = jnp.where(later[..., None], carry[0][None], qs)
@@ -382,7 +410,7 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, s
     _, _, err = law(geom, params, model, flat_q, jnp.maximum(cells.reshape(-1), 0))
     err = err.reshape(positions.shape[:2])
     return TrackRollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, dtype),
-                        inputs=us.swapaxes(0, 1), heading_error=err)
+                        halted=carry[5], inputs=us.swapaxes(0, 1), heading_error=err)
 
 
 _track_jit = jax.jit(_track_body, static_argnames=("model", "steps", "save_every", "refine"))
@@ -438,7 +466,9 @@ def track(
     sigma_omega)` adds Gaussian actuation noise to the inputs at each step (held
     over the step, then clipped to the bounds). A trajectory within `goal_tol`
     (default: a quarter of the field's goal radius) of the goal is frozen and
-    counts as reached. `steps` must be a multiple of `save_every`. `refine`: the
+    counts as reached; without noise, a robot whose step left its pose exactly as
+    it was is stuck there for good: it is `halted` (`TrackRollout.halted`), not
+    reached, and no longer stepped. `steps` must be a multiple of `save_every`. `refine`: the
     substep counts with which a step after which `|e|` grew is redone (default
     (8, 64, 512); fewer levels run faster on fields with many sharp turns, `()`
     turns it off). Jitted; a new model, `save_every` or `refine` compiles anew, a
