@@ -130,7 +130,7 @@ def test_robot_whose_step_rounds_away_is_reported_halted(trap, tracked):
     assert field.dtype == np.float32
     assert np.asarray(r.halted).all() and not np.asarray(r.reached).any()
     np.testing.assert_array_equal(np.asarray(r.positions)[:, -1], np.asarray(r.positions)[:, 0])
-    noisy = nh.track(field, poses, model, dt=1e-9, steps=20, noise=(0.1, 0.1))
+    noisy = nh.track(field, poses, model, dt=1e-9, steps=STEPS, noise=(0.1, 0.1))  # one compile
     assert not np.asarray(noisy.halted).any()
     assert not np.asarray(tracked[-1].halted).any()
 
