@@ -106,10 +106,10 @@ def build_field(
     "beyond-exit", "constant", or a `(C, d)` array of attractors; "auto" is
     "geodesic" in 2-D. `field_options` tunes them: `margin` (0.2, the cosine
     margin the projected "toward-exit"/"away-from-exit"/"centroid" face fields
-    keep), `geodesic_margin` (0.15, the same for "geodesic": a face vector nearer the
-    face than that sends trajectories into the corners where a crossed face meets a wall), `clearance` (0.05:
-    the geodesic crossing points stay this fraction of the exit face's length
-    from its ends), `offset` (0.002 map diameters: how far off a corner the
+    keep), `geodesic_margin` (0.15, the same for "geodesic": a face vector nearer
+    its face than that sends trajectories into the corners where a crossed face
+    meets a wall), `clearance` (0.05: the geodesic crossing points stay this
+    fraction of the exit face's length from its ends), `offset` (0.002 map diameters: how far off a corner the
     geodesic attractors aim), `exit_point` (0.25, position along the exit face),
     `depth` (0.25 cell diameters beyond the exit face), `constant_distance` (100
     cell diameters). The default in 2-D is the near-shortest geodesic field;

@@ -271,8 +271,9 @@ def _step(geom, params, model, q, c, dt, noise):
         return k, acc + w[i] * k
 
     _, acc = jax.lax.fori_loop(0, 3, stage, (k1, k1))
-    q_new = q + (dt / 6) * acc
-    return q_new, _cells(geom, q_new[:, :2], c), u1, e1, (dt / 6) * acc
+    inc = (dt / 6) * acc
+    q_new = q + inc
+    return q_new, _cells(geom, q_new[:, :2], c), u1, e1, inc
 
 
 def _heading_error(geom, params, model, q, c):
