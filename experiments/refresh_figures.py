@@ -472,6 +472,29 @@ def _corner_margin(A):
     return "\n".join(rows)
 
 
+PQ = "experiments/results/path_quality.json"
+
+
+def _pq_cell(r, peer=False):
+    s = f"{r['median']:.3f} / {r['p90']:.3f} / {r['max']:.3f}"
+    return s + (f" ({r['reached'] * 100:.0f}%, {r['outside']})" if peer else "")
+
+
+@figure("path-quality-table", PQ)
+def _path_quality(A):
+    rows = ["| map | cells (geodesic / paper) | geodesic (default): median / p90 / max | paper "
+            "(`plan=\"dijkstra\"`) | scikit-fmm h = 0.02 (reached, outside) | scikit-fmm h = 0.1 | "
+            "OMPL RRT* 1 s | build: geodesic / fmm 0.02 |", "|---|---|---|---|---|---|---|---|"]
+    for name, m in A(PQ)["maps"].items():
+        g, p = m["geodesic"], m["paper"]
+        f2, f1 = m["fmm h=0.02"], m["fmm h=0.1"]
+        rrt = next(v for k, v in m.items() if k.startswith("ompl"))
+        rows.append(f"| {name} | {g['cells']} / {p['cells']} | {_pq_cell(g)} | {_pq_cell(p)} | "
+                    f"{_pq_cell(f2, True)} | {_pq_cell(f1, True)} | {_pq_cell(rrt, True)} | "
+                    f"{g['build_s']:.2f} s / {f2['precompute_s']:.2f} s |")
+    return "\n".join(rows)
+
+
 # ------------------------------------------------------------- with_faces, decompositions
 
 WF = "docs/img/bench_with_faces.json"
