@@ -48,36 +48,59 @@ def test_field_properties_on_random_maps(case):
         _check_field_properties(*case)
 
 
+class _Queries:
+    """Points to evaluate, gathered so that each map costs two `evaluate` calls (one
+    located, one with known cells), not one per checked point: each call shape is a
+    compilation per map, and one call per point compiled ~8 programs per map."""
+
+    def __init__(self):
+        self.pts, self.cells = {True: [], False: []}, []
+
+    def add(self, x, cell=None):
+        """Queue points `x (k, 2)` (in `cell` if given); returns their rows' slice."""
+        known = cell is not None
+        lst = self.pts[known]
+        lo = sum(len(p) for p in lst)
+        lst.append(np.atleast_2d(x))
+        if known:
+            self.cells.append(np.full(len(lst[-1]), cell))
+        return known, slice(lo, lo + len(lst[-1]))
+
+    def run(self, field):
+        out = {}
+        for known, lst in self.pts.items():
+            if lst:
+                kw = dict(cells=np.concatenate(self.cells)) if known else {}
+                out[known] = np.asarray(jf.evaluate(field, np.concatenate(lst), **kw))
+        return lambda q: out[q[0]][q[1]]
+
+
 def _check_field_properties(env, method, seed):
     field = jf.build_field(env, method=method)
     cx = field.info.complex
     rng = np.random.default_rng(seed)
+    Q = _Queries()
     # unit length away from the goal, NaN nowhere in free space
     pts = []
     for v in cx.vertices:
         w = rng.dirichlet(np.ones(len(v)), size=3)
         pts.append(w @ v)
     pts = np.concatenate(pts)
-    vals = np.asarray(jf.evaluate(field, pts))
-    assert np.all(np.isfinite(vals))
-    far = np.linalg.norm(pts - env.goal, axis=1) > float(field.geometry.goal_radius) * 1.01
-    np.testing.assert_allclose(np.linalg.norm(vals[far], axis=1), 1.0, atol=1e-12)
+    q_unit = Q.add(pts)
     # continuity across every face the plan crosses, and the face field on it
     fv = np.asarray(field.params.face_vectors)
+    q_faces = []
     for c, j, m in crossing_faces(field):
         a, b = cx.face_vertices[c][j]
         n = cx.normals[c][j]
         x = a + rng.uniform(0.2, 0.8) * (b - a)
         eps = 1e-9
-        both = np.asarray(jf.evaluate(field, np.stack([x - eps * n, x + eps * n])))
-        np.testing.assert_allclose(both[0], both[1], atol=1e-6)
         want = fv[int(field.geometry.face_slot[c, j])]
-        on = np.asarray(jf.evaluate(field, x[None], cells=[m]))[0]
-        np.testing.assert_allclose(on, want / np.linalg.norm(want), atol=1e-12)
+        q_faces.append((Q.add(np.stack([x - eps * n, x + eps * n])), Q.add(x, m), want))
     # on a generalised Voronoi bisector inside a cell, the field is the cell field:
     # near each vertex, the inward angle bisector of its two faces
     att = np.asarray(field.params.attractor)
-    checked = 0
+    q_bis = []
     for c in range(cx.n_cells):
         if c == field.info.plan.goal_cell:
             continue
@@ -90,12 +113,10 @@ def _check_field_properties(env, method, seed):
             others = np.delete(rho, [j - 1 if j else len(v) - 1, j])
             if others.size and others.min() <= rho[j] * (1 + 1e-9):
                 continue  # another face is as near: not on this bisector's GVD face
-            got = np.asarray(jf.evaluate(field, x[None], cells=[c]))[0]
-            want = (att[c] - x) / np.linalg.norm(att[c] - x)
-            np.testing.assert_allclose(got, want, atol=1e-9)
-            checked += 1
-    assert checked > 0
+            q_bis.append((Q.add(x, c), (att[c] - x) / np.linalg.norm(att[c] - x)))
+    assert q_bis
     # smooth along straight segments crossing faces: one-sided differences agree
+    q_smooth = []
     for c, j, m in crossing_faces(field)[:10]:
         a, b = cx.face_vertices[c][j]
         x0 = a + rng.uniform(0.3, 0.7) * (b - a)
@@ -115,17 +136,31 @@ def _check_field_properties(env, method, seed):
         h = 1e-4 * min(min(local), np.linalg.norm(b - a))
         u = cx.normals[c][j] + 0.3 * rng.normal(size=2)
         u /= np.linalg.norm(u)
-        xs = np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])
-        vs = np.asarray(jf.evaluate(field, xs))
-        left, right = (vs[1] - vs[0]) / h, (vs[3] - vs[2]) / h
-        assert np.abs(left - right).max() <= 1e-2 * (1 + np.abs(left).max())
+        q_smooth.append((Q.add(np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])), h))
     # the field points into the free space on its boundary
+    q_wall = []
     for c in range(cx.n_cells):
         for j in np.flatnonzero(cx.neighbors[c] < 0):
             a, b = cx.face_vertices[c][j]
-            x = 0.5 * (a + b)
-            v = np.asarray(jf.evaluate(field, x[None], cells=[c]))[0]
-            assert v @ cx.normals[c][j] < 0
+            q_wall.append((Q.add(0.5 * (a + b), c), cx.normals[c][j]))
+
+    get = Q.run(field)
+    vals = get(q_unit)
+    assert np.all(np.isfinite(vals))
+    far = np.linalg.norm(pts - env.goal, axis=1) > float(field.geometry.goal_radius) * 1.01
+    np.testing.assert_allclose(np.linalg.norm(vals[far], axis=1), 1.0, atol=1e-12)
+    for q_both, q_on, want in q_faces:
+        both = get(q_both)
+        np.testing.assert_allclose(both[0], both[1], atol=1e-6)
+        np.testing.assert_allclose(get(q_on)[0], want / np.linalg.norm(want), atol=1e-12)
+    for q, want in q_bis:
+        np.testing.assert_allclose(get(q)[0], want, atol=1e-9)
+    for q, h in q_smooth:
+        vs = get(q)
+        left, right = (vs[1] - vs[0]) / h, (vs[3] - vs[2]) / h
+        assert np.abs(left - right).max() <= 1e-2 * (1 + np.abs(left).max())
+    for q, nrm in q_wall:
+        assert get(q)[0] @ nrm < 0
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
