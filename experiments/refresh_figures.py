@@ -495,6 +495,35 @@ def _path_quality(A):
     return "\n".join(rows)
 
 
+TS = "experiments/results/tune_steps.json"
+
+
+@figure("tune-steps-table", TS)
+def _tune_steps(A):
+    d = A(TS)
+    runs = {(r["map"], r["start"], r["objective"]): r for r in d["runs"]}
+    names = {"u_trap": "U-trap"}
+    rows = ["| map | start | length: steps to {:g} (median first -> last) | bending: steps to {:g} x "
+            "shortest (mean first -> last; shortest's) |".format(d["targets"]["length"],
+                                                                d["targets"]["bending"]),
+            "|---|---|---|---|"]
+
+    def steps(r):
+        k = r["steps_to_target"]
+        return f"not in {d['steps']}" if k is None else str(k)
+
+    for (m, start, obj), r in runs.items():
+        if obj != "length" or (m, start, "bending") not in runs:
+            continue
+        b = runs[(m, start, "bending")]
+        ln = f"{steps(r)} ({r['curve'][0]['length_median']:.3f} -> {r['curve'][-1]['length_median']:.3f})"
+        bs = f"{b['curve'][0]['bending']:.2f} -> {b['curve'][-1]['bending']:.2f}"
+        if start == "paper":
+            bs += f"; {b['shortest_path_bending']:.2f}"
+        rows.append(f"| {names.get(m, m)} | {start} | {ln} | {steps(b)} ({bs}) |")
+    return "\n".join(rows)
+
+
 # ------------------------------------------------------------- with_faces, decompositions
 
 WF = "docs/img/bench_with_faces.json"
