@@ -472,6 +472,8 @@ def _corner_margin(A):
     return "\n".join(rows)
 
 
+# ------------------------------------------------------------ path quality, tune steps
+
 PQ = "experiments/results/path_quality.json"
 
 
