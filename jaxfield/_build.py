@@ -109,18 +109,19 @@ def build_field(
     keep), `geodesic_margin` (0.15, the same for "geodesic": a face vector nearer
     its face than that sends trajectories into the corners where a crossed face
     meets a wall), `clearance` (0.05: the geodesic crossing points stay this
-    fraction of the exit face's length from its ends), `offset` (0.002 map diameters: how far off a corner the
-    geodesic attractors aim), `exit_point` (0.25, position along the exit face),
-    `depth` (0.25 cell diameters beyond the exit face), `constant_distance` (100
-    cell diameters). The default in 2-D is the near-shortest geodesic field;
-    `plan="dijkstra"` gives the paper's construction.
+    fraction of the exit face's length from its ends), `offset` (0.002 map
+    diameters: how far off a corner the geodesic attractors aim), `exit_point`
+    (0.25, position along the exit face), `depth` (0.25 cell diameters beyond the
+    exit face), `constant_distance` (100 cell diameters). The default in 2-D is
+    the near-shortest geodesic field; `plan="dijkstra"` gives the paper's
+    construction.
 
     `routes`: split the cells whose shortest paths leave by different faces
     along the shortest-path map (`jaxfield._geometry.decompose.routes`) before
     planning. Default (None): when the map is decomposed here (an
-    `Environment`, not a ready `CellComplex`) and the plan is "geodesic". With `strict=True` the field is
-    certified (`jaxfield.certify`) and a field that breaks a condition raises
-    `CertificationError` listing the violations.
+    `Environment`, not a ready `CellComplex`) and the plan is "geodesic". With
+    `strict=True` the field is certified (`jaxfield.certify`) and a field that
+    breaks a condition raises `CertificationError` listing the violations.
     """
     env = None if isinstance(env_or_complex, CellComplex) else env_or_complex
     if env is not None and not hasattr(env, "free"):  # a bare shapely (Multi)Polygon

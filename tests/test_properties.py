@@ -54,19 +54,20 @@ class _Queries:
     compilation per map, and one call per point compiled ~8 programs per map."""
 
     def __init__(self):
-        self.pts, self.cells = {True: [], False: []}, []
+        self.pts, self.cells, self.n = {True: [], False: []}, [], {True: 0, False: 0}
 
     def add(self, x, cell=None):
         """Queue points `x (k, 2)` (in `cell` if given); returns their rows' slice."""
-        known = cell is not None
-        lst = self.pts[known]
-        lo = sum(len(p) for p in lst)
-        lst.append(np.atleast_2d(x))
+        known, x = cell is not None, np.atleast_2d(x)
+        self.pts[known].append(x)
         if known:
-            self.cells.append(np.full(len(lst[-1]), cell))
-        return known, slice(lo, lo + len(lst[-1]))
+            self.cells.append(np.full(len(x), cell))
+        lo = self.n[known]
+        self.n[known] += len(x)
+        return known, slice(lo, lo + len(x))
 
     def run(self, field):
+        """Evaluate everything queued; returns `get(query) -> its rows`."""
         out = {}
         for known, lst in self.pts.items():
             if lst:
@@ -136,7 +137,8 @@ def _check_field_properties(env, method, seed):
         h = 1e-4 * min(min(local), np.linalg.norm(b - a))
         u = cx.normals[c][j] + 0.3 * rng.normal(size=2)
         u /= np.linalg.norm(u)
-        q_smooth.append((Q.add(np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])), h))
+        xs = np.stack([x0 - 2 * h * u, x0 - h * u, x0 + h * u, x0 + 2 * h * u])
+        q_smooth.append((Q.add(xs), h))
     # the field points into the free space on its boundary
     q_wall = []
     for c in range(cx.n_cells):
