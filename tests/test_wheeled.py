@@ -145,6 +145,10 @@ def test_track_errors(trap):
         nh.Unicycle(omega_max=0.0)
     with pytest.raises(nh.TrackingError, match="r_min"):
         nh.CarLike(r_min=-1.0)
+    pose = np.c_[sample_free(envi, 1, seed=3, margin=0.05), [0.0]]
+    for bad in ((8, 60), (64, 8), (0, 8)):  # each level a multiple of the one before
+        with pytest.raises(nh.TrackingError, match="refine"):
+            nh.track(field, pose, model, refine=bad)
 
 
 def test_field_jacobian_curvature_matches_finite_differences():

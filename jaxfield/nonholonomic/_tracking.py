@@ -38,8 +38,10 @@ curved than `1 / r_min`: [`curvature_check`][] says where they are not.
 
 Both laws are integrated with RK4 and the cell tracking of `jaxfield.rollout`
 (an adjacency walk, the bucket grid for the points the walk lost). A step after
-which `|e|` grew (impossible in continuous time: the step was longer than a fast
-turn of the field) is redone with 8, 64, then 512 substeps, on those rows only.
+which `|e|` grew more than the inputs at its ends make it grow (without noise the
+unicycle's `|e|` cannot grow at all: the step was longer than a fast turn of the
+field) is redone on those rows only, in substeps that are cut finer (dt / 8,
+/ 64, / 512) only where `|e|` still grows.
 """
 
 from __future__ import annotations
@@ -202,7 +204,8 @@ def _field_and_turn(geom, params, x, c, h):
 
 
 def _controls(geom, params, model, q, c):
-    """The law of `model` at one pose `q (3,)` in cell `c`: (v, omega, e)."""
+    """The law of `model` at one pose `q (3,)` in cell `c`: (v, omega, e, g), with
+    `g` the turn of the field's heading per unit length along the robot's."""
     dt_ = q.dtype
     x, th = q[:2], q[2]
     h = jnp.stack([jnp.cos(th), jnp.sin(th)])
@@ -228,7 +231,7 @@ def _controls(geom, params, model, q, c):
         omega = v * jnp.clip(g + model.k * e, -kmax, kmax)
     nan = jnp.isnan(V[0])
     return (jnp.where(nan, 0.0, v), jnp.where(nan, 0.0, omega),
-            jnp.where(nan | ~ok, jnp.nan, e))
+            jnp.where(nan | ~ok, jnp.nan, e), jnp.where(nan, 0.0, g))
 
 
 def _pose_rate(q, v, omega):
@@ -243,110 +246,147 @@ def _cells(geom, x, c):
     return jnp.where(found >= 0, found, c)
 
 
+def _rates(geom, params, model, q, c, noise):
+    """The closed loop at poses `q (N, 3)`: (pose rate, inputs (N, 2), e, growth,
+    slack). `noise (N, 2)` is added to the inputs, which are then clipped to the
+    model's bounds; `growth` is the rate at which `|e|` grows under those inputs,
+    `max(0, sign(e) (v g - omega))`: 0 for the noise-free unicycle (whose law
+    makes `e' = -k e`), positive under noise or where a car cannot turn as fast
+    as the field. `slack` is how much `e` is uncertain by rounding alone: in
+    float32, 16 ulps of the heading, and of the position times the field's turn
+    rate `|g|` (near a vertex where the field turns ~400 rad/m, 16 ulps of 17 m
+    coordinates move `theta_V` by 0.01 rad: shorter substeps cannot remove
+    that, and refusing it sent crawling robots to the finest substeps on every
+    step, for nothing)."""
+    v, om, e, g = jax.vmap(_controls, in_axes=(None, None, None, 0, 0))(
+        geom, params, model, q, c)
+    v = v + noise[:, 0]
+    om = om + noise[:, 1]
+    if isinstance(model, Unicycle):
+        v = jnp.clip(v, -model.v_max, model.v_max)
+        om = jnp.clip(om, -model.omega_max, model.omega_max)
+    else:
+        v = jnp.clip(v, 0.0, model.v_max)
+        om = jnp.clip(om, -jnp.abs(v) / model.r_min, jnp.abs(v) / model.r_min)
+    growth = jnp.where(jnp.isfinite(e), jnp.maximum(0.0, jnp.sign(e) * (v * g - om)), 0.0)
+    if q.dtype == jnp.float64:
+        slack = jnp.full(e.shape, 1e-8, q.dtype)
+    else:
+        eps = jnp.finfo(q.dtype).eps
+        slack = 1e-5 + eps * (16.0 * (1.0 + jnp.abs(q[:, 2]))
+                              + 2.0 * jnp.abs(g) * jnp.max(jnp.abs(q[:, :2]), 1))
+    return _pose_rate(q, v, om), jnp.stack([v, om], axis=1), e, growth, slack
+
+
 def _step(geom, params, model, q, c, dt, noise):
     """One RK4 step of the closed loop for `q (N, 3)`; `noise (N, 2)` is added to the
-    inputs (held over the step) and the result clipped to the model's bounds."""
-    law = jax.vmap(_controls, in_axes=(None, None, None, 0, 0))
+    inputs (held over the step) and the result clipped to the model's bounds.
+    Returns the new pose and cell, the inputs at the start, `(e, growth, slack)` at
+    the start (`_rates`) and the increment."""
 
     def rate(qs, cs):
-        v, om, e = law(geom, params, model, qs, cs)
-        v = v + noise[:, 0]
-        om = om + noise[:, 1]
-        if isinstance(model, Unicycle):
-            v = jnp.clip(v, -model.v_max, model.v_max)
-            om = jnp.clip(om, -model.omega_max, model.omega_max)
-        else:
-            v = jnp.clip(v, 0.0, model.v_max)
-            om = jnp.clip(om, -jnp.abs(v) / model.r_min, jnp.abs(v) / model.r_min)
-        return _pose_rate(qs, v, om), jnp.stack([v, om], axis=1), e
+        return _rates(geom, params, model, qs, cs, noise)
 
-    k1, u1, e1 = rate(q, c)
+    k1, u1, e1, g1, s1 = rate(q, c)
     a = jnp.asarray([0.5, 0.5, 1.0], q.dtype)
     w = jnp.asarray([2.0, 2.0, 1.0], q.dtype)
 
     def stage(i, carry):  # stages 2-4 in a loop: the law is compiled once, not thrice
         k, acc = carry
         y = q + a[i] * dt * k
-        k, _, _ = rate(y, _cells(geom, y[:, :2], c))
+        k = rate(y, _cells(geom, y[:, :2], c))[0]
         return k, acc + w[i] * k
 
     _, acc = jax.lax.fori_loop(0, 3, stage, (k1, k1))
     inc = (dt / 6) * acc
     q_new = q + inc
-    return q_new, _cells(geom, q_new[:, :2], c), u1, e1, inc
+    return q_new, _cells(geom, q_new[:, :2], c), u1, (e1, g1, s1), inc
 
 
-def _heading_error(geom, params, model, q, c):
-    return jax.vmap(_controls, in_axes=(None, None, None, 0, 0))(geom, params, model, q, c)[2]
+def _grew(geom, params, model, q1, c1, noise, start, h):
+    """Did `|e|` grow over a (sub)step of `h` that ended at `q1` more than the inputs
+    make it grow (`h` times its growth rate at either end) and rounding allows?
+    `start = (e, growth, slack)` at the step's start (`_rates`)."""
+    e0, g0, s0 = start
+    _, _, e1, g1, s1 = _rates(geom, params, model, q1, c1, noise)
+    allowed = jnp.maximum(s0, s1) + h * jnp.maximum(g0, g1)
+    return jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + allowed)
 
 
-def _substeps(geom, params, model, q, c, dt, noise, n, u):
-    """n RK4 steps of dt / n (`n` traced); the heading error at the end.
+def _adaptive(geom, params, model, q, c, dt, noise, u, q1, c1, refine):
+    """The step of dt from `q (n, 3)` redone in substeps whose length adapts row by
+    row; `q1, c1` the plain step's result, kept where the substeps all round away.
+
+    `refine` (static) are substep counts per step, each a multiple of the one
+    before: with `F = refine[-1]`, level `i` steps `F // refine[i]` of the finest
+    substeps `dt / F` at once. A row tries a substep at its level; a substep after
+    which `|e|` grew is refused and tried again one level finer, except at the
+    finest, which is always taken; after a taken substep the row goes back one
+    level coarser where its time is aligned to that level. Only the part of the
+    step where the field turns fast is cut fine: one fast turn in a step costs
+    about 8 substeps per level where redoing the whole step at each level cost
+    8 + 64 + 512; the worst case (every substep refused down to the finest) is
+    the same.
 
     The substeps' increments are summed apart from `q` and added to it once: a
-    slow robot's step of dt / 512 (v = 1.4 mm/s near a vertex where the field
-    turns fast) moves less than half an ulp of float32 coordinates of 17 m, so
-    added to the pose one by one they all rounded away and the robot froze."""
-    h = dt / n.astype(q.dtype)
+    slow robot's finest substep (v = 1.4 mm/s near a vertex where the field turns
+    fast) moves less than half an ulp of float32 coordinates of 17 m, so added to
+    the pose one by one they all rounded away and the robot froze."""
+    fine = int(refine[-1])
+    sizes = jnp.asarray([fine // int(r) for r in refine], jnp.int32)
+    last = len(refine) - 1
+    def more(state):
+        return jnp.any(state[2] < fine)
 
-    def body(_, state):
-        d, cc = state
-        _, c1, _, _, inc = _step(geom, params, model, q + d, cc, h, noise)
-        return d + inc, c1
+    def body(state):
+        d, cc, t, lvl = state
+        go = t < fine
+        hu = sizes[lvl]
+        h = dt * (hu.astype(q.dtype) / fine)
+        _, cn, _, start, inc = _step(geom, params, model, q + d, cc, h[:, None], noise)
+        dn = d + inc
+        refused = go & (lvl < last) & _grew(geom, params, model, q + dn, cn, noise, start, h)
+        take = go & ~refused
+        t = jnp.where(take, t + hu, t)
+        up = take & (lvl > 0) & (t % sizes[jnp.maximum(lvl - 1, 0)] == 0)
+        lvl = jnp.where(refused, lvl + 1, jnp.where(up, lvl - 1, lvl))
+        return (jnp.where(take[:, None], dn, d), jnp.where(take, cn, cc), t, lvl)
 
-    d, _ = jax.lax.fori_loop(0, n, body, (jnp.zeros_like(q), c))
-    q1 = q + d
-    c1 = _cells(geom, q1[:, :2], c)
-    return q1, c1, u, _heading_error(geom, params, model, q1, c1)
+    n = q.shape[0]
+    zero = jnp.zeros(n, jnp.int32)
+    d, _, _, _ = jax.lax.while_loop(more, body, (jnp.zeros_like(q), c, zero, zero))
+    qs = q + d
+    cs = _cells(geom, qs[:, :2], c)
+    # substeps that all round away (a slow robot's finest substep moves less than
+    # half an ulp of its coordinates) leave the pose exactly as it was, and |e|
+    # then "did not grow": taken, that froze a float32 robot for good (office map,
+    # 0.6 mm from a vertex where the field turns ~900 rad/m, v = 1.4 mm/s). Keep
+    # the plain step instead
+    moved = jnp.any(qs != q, axis=1)
+    return jnp.where(moved[:, None], qs, q1), jnp.where(moved, cs, c1), u
 
 
 REFINE = (8, 64, 512)
 
 
 def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
-    """One step of dt. The closed loop never lets `|e|` grow (module docstring); a
-    step after which it grew has met a feature of the field (a fast turn near a
-    face) shorter than the step, and is redone with 8, 64, then 512 substeps, on
-    those rows only (the levels share one compiled substep loop). Only `active`
-    rows (not yet at the goal, where the heading reference degenerates) are redone."""
+    """One step of dt. The closed loop never lets `|e|` grow faster than its inputs
+    make it (for the noise-free unicycle: not at all, module docstring); a step
+    after which it grew more has met a feature of the field (a fast turn near a
+    face) shorter than the step, and is redone in adaptive substeps (`_adaptive`,
+    down to `dt / refine[-1]`), on those rows only. Only `active` rows (not yet at
+    the goal, where the heading reference degenerates) are redone."""
     refine = REFINE if refine is None else refine
-    q1, c1, u, e0, _ = _step(geom, params, model, q, c, dt, noise)
-    e1 = _heading_error(geom, params, model, q1, c1)
-    tol = 1e-8 if q.dtype == jnp.float64 else 1e-5
-    n_rows = q.shape[0]
-    levels = jnp.asarray(refine, jnp.int32)
+    q1, c1, u, start, _ = _step(geom, params, model, q, c, dt, noise)
+    if not refine:
+        return q1, c1, u
+    grew = active & _grew(geom, params, model, q1, c1, noise, start, dt)
 
-    # the substeps of the attempt before each level (1, 8, 64)
-    prev = jnp.asarray((1,) + tuple(refine[:-1]), q.dtype) if refine else None
+    def redo(qq, cc, nn, uu, q1b, c1b):
+        return _adaptive(geom, params, model, qq, cc, dt, nn, uu, q1b, c1b, refine)
 
-    def level(i, state):
-        q1, c1, u, e1 = state
-        tol_i = tol
-        if q.dtype == jnp.float32:
-            # n float32 substeps round the heading n times: a growth below that
-            # (16 ulps of theta per substep) is rounding, which more substeps do
-            # not remove; without this allowance the 512-substep level ran on most
-            # steps of rows far from the goal (|e| ~ 1e-3), for nothing
-            tol_i = tol + 16.0 * prev[i] * jnp.finfo(q.dtype).eps * (1.0 + jnp.abs(q[:, 2]))
-        grew = active & jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + tol_i)
-
-        def redo(qq, cc, nn, uu, q1b, c1b, e1b):
-            qs, cs, us, es = _substeps(geom, params, model, qq, cc, dt, nn, levels[i], uu)
-            # substeps that all round away (a slow robot's dt / 512 moves less than
-            # half an ulp of its coordinates) leave the pose exactly as it was, and
-            # |e| then "did not grow": taken, that froze a float32 robot for good
-            # (office map, 0.6 mm from a vertex where the field turns ~900 rad/m,
-            # v = 1.4 mm/s). Keep the previous attempt instead
-            moved = jnp.any(qs != qq, axis=1)
-            return (jnp.where(moved[:, None], qs, q1b), jnp.where(moved, cs, c1b), us,
-                    jnp.where(moved, es, e1b))
-
-        return on_subset(grew, redo, (q, c, noise, u, q1, c1, e1), (q1, c1, u, e1),
-                         size=max(8, n_rows // 16))
-
-    if refine:
-        q1, c1, u, _ = jax.lax.fori_loop(0, len(refine), level, (q1, c1, u, e1))
-    return q1, c1, u
+    return on_subset(grew, redo, (q, c, noise, u, q1, c1), (q1, c1, u),
+                     size=max(8, q.shape[0] // 16))
 
 
 def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, steps,
@@ -408,7 +448,7 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, s
     cells = jnp.concatenate([c0[None], cs], 0).swapaxes(0, 1)
     law = jax.vmap(_controls, in_axes=(None, None, None, 0, 0))
     flat_q = positions.reshape(-1, 3)
-    _, _, err = law(geom, params, model, flat_q, jnp.maximum(cells.reshape(-1), 0))
+    err = law(geom, params, model, flat_q, jnp.maximum(cells.reshape(-1), 0))[2]
     err = err.reshape(positions.shape[:2])
     return TrackRollout(positions, cells, carry[2], carry[3], jnp.asarray(dt, dtype),
                         halted=carry[5], inputs=us.swapaxes(0, 1), heading_error=err)
@@ -470,9 +510,10 @@ def track(
     counts as reached; without noise, a robot whose step left its pose exactly as
     it was is stuck there for good: it is `halted` (`TrackRollout.halted`), not
     reached, and no longer stepped. `steps` must be a multiple of `save_every`. `refine`: the
-    substep counts with which a step after which `|e|` grew is redone (default
-    (8, 64, 512); fewer levels run faster on fields with many sharp turns, `()`
-    turns it off). Jitted; a new model, `save_every` or `refine` compiles anew, a
+    substep counts per step (each a multiple of the one before) with which a step
+    after which `|e|` grew is redone, cut finer only where `|e|` still grows
+    (default (8, 64, 512); fewer levels run faster on fields with many sharp
+    turns, `()` turns it off). Jitted; a new model, `save_every` or `refine` compiles anew, a
     new `steps` only when it needs a larger buffer of saved poses (bucketed).
 
     **Raises** `TrackingError` for bad shapes or bounds, `StartError` when a start
@@ -485,6 +526,10 @@ def track(
         raise TrackingError(f"steps ({steps}) must be >= 1 and a multiple of save_every "
                             f"({save_every}) >= 1")
     _positive("dt", dt)
+    refine = tuple(int(n) for n in refine)
+    if any(n < 1 for n in refine) or any(b % a or b <= a for a, b in zip(refine, refine[1:])):
+        raise TrackingError(f"refine must be increasing substep counts >= 1, each a multiple "
+                            f"of the one before, got {refine}")
     p = _poses(field, poses)
     c = np.asarray(_locate_local(field.arrays(), p[:, :2]))
     if np.any(c < 0):
@@ -501,7 +546,7 @@ def track(
     r = _track_jit(field.arrays(), p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
                    jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed), limit,
                    model=model, steps=cap, save_every=int(save_every),
-                   refine=tuple(int(n) for n in refine))
+                   refine=refine)
     keep = kept_states(int(steps), int(save_every))   # the saved poses asked for
     if r.positions.shape[1] != keep:
         r = dataclasses.replace(r, positions=r.positions[:, :keep], cells=r.cells[:, :keep],
