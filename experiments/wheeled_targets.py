@@ -32,6 +32,7 @@ import jax
 
 import jaxfield as jf
 from jaxfield import nonholonomic as nh
+from jaxfield.nonholonomic._tracking import REFINE  # nh.track's default substep levels
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from maps import maze, random_clutter, sample_free  # noqa: E402
@@ -67,7 +68,7 @@ def clearance(env, xy):
     return float(shapely.distance(line, env.free.boundary))
 
 
-def tracking(name, n, model, dt, steps, seed=0, refine=(8,)):
+def tracking(name, n, model, dt, steps, seed=0, refine=REFINE):
     env = MAPS[name]()
     envi = goal_component(env.inflate(model.inflation))
     field = jf.build_field(envi)
@@ -144,6 +145,7 @@ def feedback_vs_replay(model, figdir=None):
     th = np.asarray(nh.heading_of(field, pts))
     poses = np.c_[pts, th]
     dt, steps = 0.02, 6000
+    # one substep level, as when the committed replay figures were measured
     nominal = nh.track(field, poses, model, dt=dt, steps=steps, refine=(8,))
     rng = np.random.default_rng(3)
     perturbed = poses + np.c_[np.zeros((64, 2)), rng.uniform(-0.6, 0.6, 64)]
@@ -219,6 +221,8 @@ def main(argv=None):
     ap.add_argument("--figures", default=None, help="folder for the PNG figures")
     ap.add_argument("--only", default="track,approx,replay")
     ap.add_argument("--maps", default=",".join(MAPS))
+    ap.add_argument("--refine", type=int, nargs="*", default=list(REFINE),
+                    help="nh.track's substep levels (default: the library's, %(default)s)")
     a = ap.parse_args(argv)
     n_track = 50 if a.quick else 500
     n_query = 10 if a.quick else 50
@@ -234,7 +238,8 @@ def main(argv=None):
             # to 3 % of the free space; a smaller disc and a tighter margin keep it whole
             m = nh.Unicycle(v_max=1.0, omega_max=4.0, radius=0.1, align=np.pi / 8) \
                 if name == "clutter50" else model
-            res, extra = tracking(name, n_track, m, dt=0.02, steps=10000)
+            res, extra = tracking(name, n_track, m, dt=0.02, steps=10000,
+                                  refine=tuple(a.refine))
             print(json.dumps(res), flush=True)
             out["tracking"].append(res)
             if a.figures and name == "office":

@@ -253,11 +253,12 @@ def _rates(geom, params, model, q, c, noise):
     `max(0, sign(e) (v g - omega))`: 0 for the noise-free unicycle (whose law
     makes `e' = -k e`), positive under noise or where a car cannot turn as fast
     as the field. `slack` is how much `e` is uncertain by rounding alone: in
-    float32, 16 ulps of the heading, and of the position times the field's turn
-    rate `|g|` (near a vertex where the field turns ~400 rad/m, 16 ulps of 17 m
-    coordinates move `theta_V` by 0.01 rad: shorter substeps cannot remove
-    that, and refusing it sent crawling robots to the finest substeps on every
-    step, for nothing)."""
+    float32, 16 ulps of the heading, and 2 ulps of the position times the
+    field's turn rate `|g|` (near a vertex where the field turns ~400 rad/m, 2
+    ulps of 17 m coordinates move `theta_V` by 1.6e-3 rad: shorter substeps
+    cannot remove that, and refusing it sent crawling robots to the finest
+    substeps on every step, for nothing: float32 office tracking, 40 poses,
+    36 s against 4 s)."""
     v, om, e, g = jax.vmap(_controls, in_axes=(None, None, None, 0, 0))(
         geom, params, model, q, c)
     v = v + noise[:, 0]
@@ -335,6 +336,7 @@ def _adaptive(geom, params, model, q, c, dt, noise, u, q1, c1, refine):
     fine = int(refine[-1])
     sizes = jnp.asarray([fine // int(r) for r in refine], jnp.int32)
     last = len(refine) - 1
+
     def more(state):
         return jnp.any(state[2] < fine)
 
