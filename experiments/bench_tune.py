@@ -3,8 +3,10 @@ integration steps, 200 Adam steps, on this CPU.
 
 Reports the compile time of the step apart from the run time, the time per Adam
 step, the whole `tune` wall time (target < 120 s), and, measured in the same run
-as a peer, the forward-only rollout of the same batch and horizon (the ratio
-step / forward says what the reverse pass costs). Prints JSON.
+as a peer, the forward-only rollout of the same batch and horizon: the one the
+loss differentiates (plain stepping; the ratio step / forward says what the
+reverse pass costs, and `training_starts_reached` how many of its trajectories
+arrive), and with safe stepping (what `rollout` gives users). Prints JSON.
 
     python experiments/bench_tune.py [--cells 400] [--steps 200] [--integrator heun]
 """
@@ -21,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 import jaxfield as jf  # noqa: E402
 from jaxfield._rollout import _rollout  # noqa: E402
@@ -62,17 +65,22 @@ def main(argv=None):
         z1, s1, v = ts.step(z1, s1, starts)
     jax.block_until_ready(v)
     per_step = (time.perf_counter() - t) / 5
-    # peer: the forward rollout alone, same batch, horizon and integrator
+    # peers: the forward rollout alone, same batch, horizon and integrator: the one
+    # the loss differentiates (plain stepping, safe=False), and with safe stepping
     args_f = (jnp.asarray(ts.dt, field.dtype), jnp.asarray(0.25 * float(field.geometry.goal_radius),
                                                           field.dtype))
-    kw = dict(steps=args.horizon, save_every=1, stop_when_done=False, integrator=args.integrator,
-              summary_only=False)
-    jax.block_until_ready(_rollout(field, starts, *args_f, **kw).positions)
-    t = time.perf_counter()
-    for _ in range(5):
-        r = _rollout(field, starts, *args_f, **kw)
-    jax.block_until_ready(r.positions)
-    fwd = (time.perf_counter() - t) / 5
+    fwd = {}
+    for safe in (False, True):
+        kw = dict(steps=args.horizon, save_every=1, stop_when_done=False,
+                  integrator=args.integrator, summary_only=False, safe=safe)
+        jax.block_until_ready(_rollout(field, starts, *args_f, **kw).positions)
+        t = time.perf_counter()
+        for _ in range(5):
+            r = _rollout(field, starts, *args_f, **kw)
+        jax.block_until_ready(r.positions)
+        fwd[safe] = (time.perf_counter() - t) / 5
+        if not safe:
+            reached = float(np.mean(np.asarray(r.reached)))
     # the whole tune() call, as a user runs it (compiles again: a fresh optimiser state)
     t = time.perf_counter()
     tuned, hist = jf.tune(field, starts, loss="bending", steps=args.steps, horizon=args.horizon,
@@ -82,8 +90,9 @@ def main(argv=None):
     out = dict(
         map=f"random_clutter(seed=0, n_obstacles={n_obs})", cells=field.n_cells,
         train=args.train, horizon=args.horizon, adam_steps=args.steps, integrator=args.integrator,
-        first_step_seconds_incl_compile=first, seconds_per_step=per_step,
-        forward_rollout_seconds=fwd, step_over_forward=per_step / fwd,
+        dt=ts.dt, first_step_seconds_incl_compile=first, seconds_per_step=per_step,
+        forward_rollout_seconds=fwd[False], step_over_forward=per_step / fwd[False],
+        forward_safe_rollout_seconds=fwd[True], training_starts_reached=reached,
         tune_wall_seconds=wall, target_seconds=120.0, target_met=bool(wall < 120.0),
         loss_first=float(hist.loss[0]), loss_best=float(hist.loss[hist.best_step]),
         certified=bool(cert.ok), devices=[str(d) for d in jax.devices()],

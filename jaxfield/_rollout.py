@@ -283,20 +283,67 @@ def _step_compact(geom, params, x, c, a, ca, dt, refine, method, safe):
     return x1, c1, cut
 
 
+#: blocks of 8 attempted substeps that the reverse-differentiable retry of one
+#: suspect step may use (`_adaptive_substeps`); each block runs only if a row needs it
+ATTEMPT_BLOCKS = 6
+
+
+def _adaptive_substeps(geom, params, x, c, dt, refine, method, blocks=ATTEMPT_BLOCKS):
+    """The step of dt from `x (n, d)` redone in substeps whose length adapts row by row,
+    in a fixed number of attempts (reverse-differentiable: static loop bounds).
+
+    `refine` (static) are substep counts per step, each a multiple of the one
+    before: with `F = refine[-1]`, level `i` steps `F // refine[i]` of the finest
+    substeps `dt / F` at once. A row attempts a substep at its level; a suspect
+    one (`_explicit`'s `ok` is False: it jumped past a neighbour of its cell, or
+    its stages disagree) is refused and attempted again one level finer, except
+    at the finest, which is taken unless it leaves the free space; after a taken
+    substep the row goes back one level coarser where its time is aligned to it.
+    So a thin cell inside the step costs about 8 substeps per level, where
+    redoing the whole step at 8, 64 and 512 substeps cost 584. The attempts come
+    in `blocks` blocks of 8, each behind a `lax.cond` that skips it once every row
+    is through. Returns `(x, c, done)`: a row whose attempts ran out before its
+    time reached dt keeps the substeps it took (`done` False), a shorter step."""
+    fine = int(refine[-1])
+    sizes = jnp.asarray([fine // int(r) for r in refine], jnp.int32)
+    last = len(refine) - 1
+
+    def attempt(_, state):
+        x, c, t, lvl = state
+        go = t < fine
+        hu = sizes[lvl]
+        x1, c1, ok = method(geom, params, x, c, dt * (hu.astype(x.dtype) / fine), False)
+        refused = go & ~ok & (lvl < last)
+        take = go & ~refused
+        move = take & (c1 >= 0) & jnp.all(jnp.isfinite(x1), axis=1)
+        t = jnp.where(take, t + hu, t)
+        up = take & (lvl > 0) & (t % sizes[jnp.maximum(lvl - 1, 0)] == 0)
+        lvl = jnp.where(refused, lvl + 1, jnp.where(up, lvl - 1, lvl))
+        return jnp.where(move[:, None], x1, x), jnp.where(move, c1, c), t, lvl
+
+    def block(_, state):
+        return jax.lax.cond(jnp.any(state[2] < fine),
+                            lambda s: jax.lax.fori_loop(0, 8, attempt, s), lambda s: s, state)
+
+    zero = jnp.zeros(c.shape, jnp.int32)
+    x, c, t, _ = jax.lax.fori_loop(0, int(blocks), block, (x, c, zero, zero))
+    return x, c, t >= fine
+
+
 def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4):
     """The reverse-differentiable form of `_step_compact`'s accuracy retries (the
-    fixed-length scan of `stop_when_done=False`): each level is one fixed-size pass
-    over the first suspect rows (static substep counts: fori_loops with static
-    bounds are scans). A suspect row that no pass took, and that left the free
-    space, stays where it is for this step."""
+    fixed-length scan of `stop_when_done=False`): one fixed-size pass over the
+    first suspect rows (an eighth of the batch, behind a batch-level `lax.cond`)
+    redoes their step in adaptive substeps (`_adaptive_substeps`). A suspect row
+    that no pass took, and that left the free space, stays where it is for this
+    step."""
     # tracking is compacted (it carries no gradient, see `_track`); the retries are not
     x1, c1, ok = method(geom, params, x, c, dt, True)
-    rows = x.shape[0]
-    for n, share in zip(refine, (8, 32, 128)):
+    if refine:
         bad = ~ok & (c >= 0)
-        redo = lambda xb, cb, n=n: _substeps(geom, params, xb, cb, dt / n, n, method, False)  # noqa: E731
+        redo = lambda xb, cb: _adaptive_substeps(geom, params, xb, cb, dt, refine, method)  # noqa: E731
         (x1, c1, ok), _ = on_subset_once(bad, redo, (x, c), (x1, c1, ok),
-                                         max(4, -(-rows // share)))
+                                         max(4, -(-x.shape[0] // 8)))
     lost = (c1 < 0) & (c >= 0)
     return jnp.where(lost[:, None], x, x1), jnp.where(lost, c, c1)
 
@@ -538,7 +585,8 @@ def _result(positions, cells, carry, dt):
                    halted=halted)
 
 
-_STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only", "safe")
+_STATIC = ("steps", "save_every", "stop_when_done", "integrator", "summary_only", "safe",
+           "refine")
 _rollout = jax.jit(_rollout_body, static_argnames=_STATIC)
 
 

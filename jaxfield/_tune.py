@@ -270,7 +270,10 @@ def default_horizon(field: Field, dt: float | None = None, horizon: int | None =
         plan, cx = field.info.plan, field.info.complex
         cell = max(float(np.linalg.norm(np.ptp(v, axis=0))) for v in cx.vertices)
         cost = float(np.max(plan.cost[plan.reachable]))
-        length = (cost if plan.method == "dijkstra" else (cost + 1) * cell) + cell
+        # "dijkstra" and "geodesic" costs are lengths, "bfs" counts cells (a geodesic
+        # length read as a cell count made dt 3x too long on bench_tune's map,
+        # whose largest cell is 3.2 across: 56 % of the training steps were suspect)
+        length = (cost if plan.method in ("dijkstra", "geodesic") else (cost + 1) * cell) + cell
         dt = 1.5 * length / horizon
     if not dt > 0:
         raise ValueError(f"dt must be positive, got {dt}")
@@ -320,14 +323,16 @@ def _loss_of(field, par, dt, tol, z, starts, *, fn, horizon, integrator):
     from ._rollout import _rollout_body
 
     f = par.field(field, z)
-    # one retry level (8 substeps) for a step that jumps a thin cell: a deeper one
-    # would cost every step it triggers several times the step itself, in both
-    # passes; a row that is still suspect stays put for that step
+    # a step that jumps a thin cell is redone in adaptive substeps (down to dt/512,
+    # `_rollout._adaptive_substeps`). With one level of 8 substeps only, 29 % of
+    # the 256 starts of experiments/bench_tune.py stayed stuck in cells thinner
+    # than dt/8 and the loss trained on them; the adaptive retry reaches 100 %
+    # and its gradient costs less than that single level did (1.2 s against 1.7 s)
     # plain stepping (safe=False): the loss sees the integral curve; safe stepping's
     # shortened steps are for what users receive, and would cost a batch-wide
     # retry pass in this uncompacted, differentiated scan
     r = _rollout_body(f, starts, dt, tol, steps=horizon, save_every=1, stop_when_done=False,
-                      integrator=integrator, refine=(8,), safe=False)
+                      integrator=integrator, safe=False)
     return fn(r, f)
 
 

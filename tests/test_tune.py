@@ -223,6 +223,26 @@ def _loss_fn(field, starts, loss=losses.curvature):
     return f
 
 
+def test_differentiable_scan_gets_through_cells_thinner_than_its_substeps():
+    """The fixed-length scan that tuning differentiates redoes a suspect step in
+    adaptive substeps (down to dt/512): on a clutter map whose thin cells stall a
+    single level of 8 substeps, every start reaches the goal."""
+    from jaxfield._rollout import _rollout
+    from maps import random_clutter
+
+    env = random_clutter(seed=0, n_obstacles=60)
+    field = jf.build_field(env)
+    starts = jnp.asarray(sample_free(env, 48, seed=1), field.dtype)
+    args = (jnp.asarray(0.05, field.dtype), jnp.asarray(0.25 * float(field.geometry.goal_radius),
+                                                         field.dtype))
+    kw = dict(steps=300, save_every=1, stop_when_done=False, integrator="heun",
+              summary_only=True, safe=False)
+    one = _rollout(field, starts, *args, refine=(8,), **kw)
+    assert not np.asarray(one.reached).all()  # 44 of 48: the test can fail
+    adaptive = _rollout(field, starts, *args, **kw)
+    assert np.asarray(adaptive.reached).all()
+
+
 def test_check_grads_rollout_loss_float64(small64):
     from jax.test_util import check_grads
 
