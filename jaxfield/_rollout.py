@@ -330,17 +330,19 @@ def _adaptive_substeps(geom, params, x, c, dt, refine, method, blocks=ATTEMPT_BL
     return x, c, t >= fine
 
 
-def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4):
+def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, active=None):
     """The reverse-differentiable form of `_step_compact`'s accuracy retries (the
     fixed-length scan of `stop_when_done=False`): one fixed-size pass over the
     first suspect rows (an eighth of the batch, behind a batch-level `lax.cond`)
     redoes their step in adaptive substeps (`_adaptive_substeps`). A suspect row
     that no pass took, and that left the free space, stays where it is for this
-    step."""
+    step. Only `active` rows (default all) are retried: the caller freezes the rows
+    that have arrived, and at the goal a step is suspect (the field turns around
+    there and the stages cancel), so retrying them would be work thrown away."""
     # tracking is compacted (it carries no gradient, see `_track`); the retries are not
     x1, c1, ok = method(geom, params, x, c, dt, True)
     if refine:
-        bad = ~ok & (c >= 0)
+        bad = ~ok & (c >= 0) & (True if active is None else active)
         redo = lambda xb, cb: _adaptive_substeps(geom, params, xb, cb, dt, refine, method)  # noqa: E731
         (x1, c1, ok), _ = on_subset_once(bad, redo, (x, c), (x1, c1, ok),
                                          max(4, -(-x.shape[0] // 8)))
@@ -366,12 +368,12 @@ def _shorten(geom, params, x, c, a, ca, dt, method, levels=SHORTEN):
     return x1, c1
 
 
-def _safe_step(geom, params, x, c, a, ca, dt, refine, method):
-    """Safe stepping on the reverse-differentiable path: `_refined_step`, then rows
-    whose chord from the anchor leaves the free space are shortened (`_shorten`, one
-    batch-level `lax.cond`). Returns `(x1, c1, shortened)`."""
-    x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method)
-    bad = (c >= 0) & ~_chords_free(geom, a, ca, x1, c1)
+def _safe_step(geom, params, x, c, a, ca, dt, refine, method, active):
+    """Safe stepping on the reverse-differentiable path: `_refined_step`, then `active`
+    rows whose chord from the anchor leaves the free space are shortened (`_shorten`,
+    one batch-level `lax.cond`). Returns `(x1, c1, shortened)`."""
+    x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, active=active)
+    bad = (c >= 0) & active & ~_chords_free(geom, a, ca, x1, c1)
     redo = lambda xb, cb, ab, cab: _shorten(geom, params, xb, cb, ab, cab, dt, method)  # noqa: E731
     x1, c1 = on_subset(bad, redo, (x, c, a, ca), (x1, c1), False)
     return x1, c1, bad
@@ -403,12 +405,12 @@ def _rollout_body(field, starts, dt, goal_tol, limit=None, *, steps, save_every,
     compact = bool(stop_when_done)
     n = starts.shape[0]
 
-    def advance(x, c, a, ca):
-        if compact:
+    def advance(x, c, a, ca, active=None):
+        if compact:  # only the moving rows are passed in
             return _step_compact(geom, params, x, c, a, ca, dt, refine, method, safe)
         if safe:
-            return _safe_step(geom, params, x, c, a, ca, dt, refine, method)
-        x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method)
+            return _safe_step(geom, params, x, c, a, ca, dt, refine, method, active)
+        x1, c1 = _refined_step(geom, params, x, c, dt, refine, method=method, active=active)
         return x1, c1, jnp.zeros(c.shape, bool)
 
     def step(carry, k):
@@ -430,7 +432,7 @@ def _rollout_body(field, starts, dt, goal_tol, limit=None, *, steps, save_every,
             # retry level at every step
             halt = halt | (moving & jnp.all(x_new == x, axis=1) & jnp.all(a == x, axis=1))
         else:
-            x_new, c_new, cut = advance(x, c, a, ca)
+            x_new, c_new, cut = advance(x, c, a, ca, ~reached)
             x_new = jnp.where(reached[:, None], x, x_new)
             c_new = jnp.where(reached, c, c_new)
             cut = cut & ~reached
