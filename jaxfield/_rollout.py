@@ -288,46 +288,68 @@ def _step_compact(geom, params, x, c, a, ca, dt, refine, method, safe):
 ATTEMPT_BLOCKS = 6
 
 
+class SubstepLevels:
+    """The level bookkeeping of adaptive substeps, shared by the differentiable
+    rollout (`_adaptive_substeps`) and `nh.track`.
+
+    `refine` (static) are substep counts per step, each a multiple of the one
+    before: with `fine = refine[-1]`, level `i` steps `fine // refine[i]` of the
+    finest substeps `dt / fine` at once. Per row, `t` counts the finest substeps
+    done (the step is through at `fine`) and `lvl` is the current level."""
+
+    def __init__(self, refine):
+        self.fine = int(refine[-1])
+        self.sizes = jnp.asarray([self.fine // int(r) for r in refine], jnp.int32)
+        self.last = len(refine) - 1
+
+    def length(self, dt, lvl, dtype):
+        """`(n,)` substep lengths at levels `lvl`."""
+        return dt * (self.sizes[lvl].astype(dtype) / self.fine)
+
+    def after(self, t, lvl, bad):
+        """One attempt: a `bad` substep is refused (the row goes one level finer)
+        unless at the finest level; a taken one advances `t`, and the row goes
+        back one level coarser where `t` is aligned to it. Rows already through
+        do nothing. Returns `(take, t, lvl)`."""
+        go = t < self.fine
+        refused = go & bad & (lvl < self.last)
+        take = go & ~refused
+        t = jnp.where(take, t + self.sizes[lvl], t)
+        up = take & (lvl > 0) & (t % self.sizes[jnp.maximum(lvl - 1, 0)] == 0)
+        return take, t, jnp.where(refused, lvl + 1, jnp.where(up, lvl - 1, lvl))
+
+
 def _adaptive_substeps(geom, params, x, c, dt, refine, method, blocks=ATTEMPT_BLOCKS):
     """The step of dt from `x (n, d)` redone in substeps whose length adapts row by row,
     in a fixed number of attempts (reverse-differentiable: static loop bounds).
 
-    `refine` (static) are substep counts per step, each a multiple of the one
-    before: with `F = refine[-1]`, level `i` steps `F // refine[i]` of the finest
-    substeps `dt / F` at once. A row attempts a substep at its level; a suspect
-    one (`_explicit`'s `ok` is False: it jumped past a neighbour of its cell, or
-    its stages disagree) is refused and attempted again one level finer, except
-    at the finest, which is taken unless it leaves the free space; after a taken
-    substep the row goes back one level coarser where its time is aligned to it.
+    `refine`: the levels (`SubstepLevels`). A row attempts a substep at its level;
+    a suspect one (`_explicit`'s `ok` is False: it jumped past a neighbour of its
+    cell, or its stages disagree) is refused and attempted again one level finer,
+    except at the finest, which is taken unless it leaves the free space; after a
+    taken substep the row goes back one level coarser where its time is aligned
+    to it.
     So a thin cell inside the step costs about 8 substeps per level, where
     redoing the whole step at 8, 64 and 512 substeps cost 584. The attempts come
     in `blocks` blocks of 8, each behind a `lax.cond` that skips it once every row
     is through. Returns `(x, c, done)`: a row whose attempts ran out before its
     time reached dt keeps the substeps it took (`done` False), a shorter step."""
-    fine = int(refine[-1])
-    sizes = jnp.asarray([fine // int(r) for r in refine], jnp.int32)
-    last = len(refine) - 1
+    lv = SubstepLevels(refine)
 
     def attempt(_, state):
         x, c, t, lvl = state
-        go = t < fine
-        hu = sizes[lvl]
-        x1, c1, ok = method(geom, params, x, c, dt * (hu.astype(x.dtype) / fine), False)
-        refused = go & ~ok & (lvl < last)
-        take = go & ~refused
+        x1, c1, ok = method(geom, params, x, c, lv.length(dt, lvl, x.dtype), False)
+        take, t, lvl = lv.after(t, lvl, ~ok)
         move = take & (c1 >= 0) & jnp.all(jnp.isfinite(x1), axis=1)
-        t = jnp.where(take, t + hu, t)
-        up = take & (lvl > 0) & (t % sizes[jnp.maximum(lvl - 1, 0)] == 0)
-        lvl = jnp.where(refused, lvl + 1, jnp.where(up, lvl - 1, lvl))
         return jnp.where(move[:, None], x1, x), jnp.where(move, c1, c), t, lvl
 
     def block(_, state):
-        return jax.lax.cond(jnp.any(state[2] < fine),
+        return jax.lax.cond(jnp.any(state[2] < lv.fine),
                             lambda s: jax.lax.fori_loop(0, 8, attempt, s), lambda s: s, state)
 
     zero = jnp.zeros(c.shape, jnp.int32)
     x, c, t, _ = jax.lax.fori_loop(0, int(blocks), block, (x, c, zero, zero))
-    return x, c, t >= fine
+    return x, c, t >= lv.fine
 
 
 def _refined_step(geom, params, x, c, dt, refine=(8, 64, 512), method=_rk4, active=None):

@@ -59,7 +59,7 @@ from .._errors import JaxfieldError, StartError
 from .._field.kernel import vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
-from .._rollout import Rollout, _track, kept_states, step_plan
+from .._rollout import Rollout, SubstepLevels, _track, kept_states, step_plan
 
 __all__ = [
     "Unicycle",
@@ -314,13 +314,12 @@ def _grew(geom, params, model, q1, c1, noise, start, h):
     return jnp.isfinite(e0) & jnp.isfinite(e1) & (jnp.abs(e1) > jnp.abs(e0) + allowed)
 
 
-def _adaptive(geom, params, model, q, c, dt, noise, u, q1, c1, refine):
+def _adaptive(geom, params, model, q, c, dt, noise, q1, c1, refine):
     """The step of dt from `q (n, 3)` redone in substeps whose length adapts row by
     row; `q1, c1` the plain step's result, kept where the substeps all round away.
 
-    `refine` (static) are substep counts per step, each a multiple of the one
-    before: with `F = refine[-1]`, level `i` steps `F // refine[i]` of the finest
-    substeps `dt / F` at once. A row tries a substep at its level; a substep after
+    `refine`: the levels (`jaxfield._rollout.SubstepLevels`). A row tries a
+    substep at its level; a substep after
     which `|e|` grew is refused and tried again one level finer, except at the
     finest, which is always taken; after a taken substep the row goes back one
     level coarser where its time is aligned to that level. Only the part of the
@@ -333,25 +332,17 @@ def _adaptive(geom, params, model, q, c, dt, noise, u, q1, c1, refine):
     slow robot's finest substep (v = 1.4 mm/s near a vertex where the field turns
     fast) moves less than half an ulp of float32 coordinates of 17 m, so added to
     the pose one by one they all rounded away and the robot froze."""
-    fine = int(refine[-1])
-    sizes = jnp.asarray([fine // int(r) for r in refine], jnp.int32)
-    last = len(refine) - 1
+    lv = SubstepLevels(refine)
 
     def more(state):
-        return jnp.any(state[2] < fine)
+        return jnp.any(state[2] < lv.fine)
 
     def body(state):
         d, cc, t, lvl = state
-        go = t < fine
-        hu = sizes[lvl]
-        h = dt * (hu.astype(q.dtype) / fine)
+        h = lv.length(dt, lvl, q.dtype)
         _, cn, _, start, inc = _step(geom, params, model, q + d, cc, h[:, None], noise)
         dn = d + inc
-        refused = go & (lvl < last) & _grew(geom, params, model, q + dn, cn, noise, start, h)
-        take = go & ~refused
-        t = jnp.where(take, t + hu, t)
-        up = take & (lvl > 0) & (t % sizes[jnp.maximum(lvl - 1, 0)] == 0)
-        lvl = jnp.where(refused, lvl + 1, jnp.where(up, lvl - 1, lvl))
+        take, t, lvl = lv.after(t, lvl, _grew(geom, params, model, q + dn, cn, noise, start, h))
         return (jnp.where(take[:, None], dn, d), jnp.where(take, cn, cc), t, lvl)
 
     n = q.shape[0]
@@ -365,7 +356,7 @@ def _adaptive(geom, params, model, q, c, dt, noise, u, q1, c1, refine):
     # 0.6 mm from a vertex where the field turns ~900 rad/m, v = 1.4 mm/s). Keep
     # the plain step instead
     moved = jnp.any(qs != q, axis=1)
-    return jnp.where(moved[:, None], qs, q1), jnp.where(moved, cs, c1), u
+    return jnp.where(moved[:, None], qs, q1), jnp.where(moved, cs, c1)
 
 
 REFINE = (8, 64, 512)
@@ -384,11 +375,13 @@ def _safe_step(geom, params, model, q, c, dt, noise, active, refine=None):
         return q1, c1, u
     grew = active & _grew(geom, params, model, q1, c1, noise, start, dt)
 
-    def redo(qq, cc, nn, uu, q1b, c1b):
-        return _adaptive(geom, params, model, qq, cc, dt, nn, uu, q1b, c1b, refine)
+    def redo(qq, cc, nn, q1b, c1b):
+        return _adaptive(geom, params, model, qq, cc, dt, nn, q1b, c1b, refine)
 
-    return on_subset(grew, redo, (q, c, noise, u, q1, c1), (q1, c1, u),
-                     size=max(8, q.shape[0] // 16))
+    # the inputs of a redone step stay those at its start, as for a plain step
+    q1, c1 = on_subset(grew, redo, (q, c, noise, q1, c1), (q1, c1),
+                       size=max(8, q.shape[0] // 16))
+    return q1, c1, u
 
 
 def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, steps,
