@@ -18,8 +18,9 @@ __all__ = ["on_subset", "on_subset_once", "subset_size", "row_map", "ROW_BLOCK"]
 ROW_BLOCK = 512
 
 
-def row_map(fn, *rows, block=None):
-    """`jax.vmap(fn)(*rows)` evaluated in blocks of `block` rows (`lax.map`).
+def row_map(fn, *rows, block=None, batched=False):
+    """`jax.vmap(fn)(*rows)` evaluated in blocks of `block` rows (`lax.map`);
+    with `batched`, `fn` takes and returns whole blocks of rows itself.
 
     A vmapped per-point kernel compiles on CPU into a chain of loop fusions, each
     writing an intermediate array of the batch's length (argmin, products and
@@ -33,12 +34,13 @@ def row_map(fn, *rows, block=None):
     """
     b = ROW_BLOCK if block is None else int(block)
     n = rows[0].shape[0]
+    fn = fn if batched else jax.vmap(fn)
     if n <= 2 * b:
-        return jax.vmap(fn)(*rows)
+        return fn(*rows)
     m = -(-n // b) * b
     idx = jnp.minimum(jnp.arange(m), n - 1)
     blocks = tuple((r if m == n else r[idx]).reshape((m // b, b) + r.shape[1:]) for r in rows)
-    out = jax.lax.map(lambda a: jax.vmap(fn)(*a), blocks)
+    out = jax.lax.map(lambda a: fn(*a), blocks)
     return jax.tree_util.tree_map(lambda o: o.reshape((m,) + o.shape[2:])[:n], out)
 
 

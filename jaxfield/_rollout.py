@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
-from ._field.kernel import slack_at, vector_at
+from ._field.kernel import kernel_table, slack_at, vectors_at
 from ._compact import on_subset, on_subset_once, row_map
 from ._field.locate import locate_points, segment_free, walk_point
 from ._field.types import Field
@@ -125,7 +125,7 @@ def _track(geom, points, cells, compact=True):
 
 
 def _velocity(geom, params, points, cells):
-    return row_map(lambda x, c: vector_at(geom, params, x, c), points, cells)
+    return row_map(lambda x, c: vectors_at(geom, params, x, c), points, cells, batched=True)
 
 
 def _explicit(geom, params, x, c, dt, compact, a, w, div):
@@ -415,7 +415,8 @@ def _rollout_body(field, starts, dt, goal_tol, limit=None, *, steps, save_every,
     the retries of a suspect step (see `_refined_step`); `safe`: safe stepping
     (`_safe_step`), the chords walked from the last saved state. `limit`: see
     `drive` (a traced chunk count, so `steps` is only the buffer's capacity)."""
-    geom, params = field.geometry, field.params
+    geom = field.geometry
+    params = kernel_table(geom, field.params)  # gathered once, read by every step
     method = INTEGRATORS[integrator]
     c0 = locate_points(geom, starts)
     d0 = jnp.linalg.norm(starts - geom.goal, axis=1)

@@ -114,6 +114,37 @@ def test_kernel_matches_numpy_reference(random_fields):
             np.testing.assert_allclose(got2, want, atol=1e-10)
 
 
+def test_blocked_kernel_equals_one_point_kernel_and_its_gradients(random_fields):
+    """`vectors_at` (one table row per point, the goal decay behind a per-block
+    cond) equals the one-point `vector_at` with the field's params, on blocks
+    with and without goal-cell rows and with invalid rows; so do the gradients
+    with respect to the parameters."""
+    from jaxfield._field.kernel import kernel_table, vector_at, vectors_at
+
+    rng = np.random.default_rng(5)
+    with jax.enable_x64(True):
+        for field in random_fields:
+            g, prm = field.geometry, field.params
+            pts, cells = sample_in_cells(field.info.complex, 3, rng)
+            goal_cells = np.flatnonzero(np.asarray(g.cell_kind) == 1)
+            near_goal = np.isin(cells, goal_cells)
+            assert near_goal.any() and (~near_goal).any()
+            pts[:2], cells[:2] = np.nan, -1  # invalid rows
+            pts, cells = jnp.asarray(pts), jnp.asarray(cells, jnp.int32)
+            one = lambda p: jax.vmap(lambda x, c: vector_at(g, p, x, c))(pts, cells)  # noqa: E731
+            want = one(prm)
+            for rows in (np.arange(len(cells)), np.flatnonzero(~near_goal)):
+                got = vectors_at(g, kernel_table(g, prm), pts[rows], cells[rows])
+                np.testing.assert_allclose(np.asarray(got), np.asarray(want)[rows], atol=1e-14)
+            w = jnp.asarray(rng.normal(size=want.shape))
+            loss = lambda v: jnp.sum(jnp.where(jnp.isfinite(v), v, 0.0) * w)  # noqa: E731
+            g1 = jax.grad(lambda p: loss(one(p)))(prm)
+            g2 = jax.grad(lambda p: loss(vectors_at(g, kernel_table(g, p), pts, cells)))(prm)
+            for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2)):
+                assert np.isfinite(np.asarray(b)).all()
+                np.testing.assert_allclose(np.asarray(b), np.asarray(a), atol=1e-12)
+
+
 def test_locate_matches_brute_force(random_fields):
     rng = np.random.default_rng(1)
     with jax.enable_x64(True):

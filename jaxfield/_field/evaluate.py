@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from .._compact import row_map
 from .._errors import CoordinatePrecisionWarning
-from .kernel import vector_at
+from .kernel import kernel_table, vectors_at
 from .locate import locate_points
 from .types import Field
 
@@ -71,8 +71,9 @@ def _locate_body(field: Field, points):
 
 
 def _evaluate_cells_body(field: Field, points, cells):
-    g, prm = field.geometry, field.params
-    return row_map(lambda x, c: vector_at(g, prm, x, c), points, cells)
+    g = field.geometry
+    tab = kernel_table(g, field.params)
+    return row_map(lambda x, c: vectors_at(g, tab, x, c), points, cells, batched=True)
 
 
 def _evaluate_body(field: Field, points):

@@ -23,16 +23,27 @@ For a point x in cell c (section IV of the main paper):
 
 Everything is gradient-safe: divisions and square roots see a safe operand on
 the branch that is discarded (the double `jnp.where`).
+
+Batched callers first gather every per-cell input of the kernel into one table
+(`kernel_table`: a row per cell holding its weighted hyperplanes, its face
+vectors, its cell-field point and its kind) and pass that in place of the
+parameters: the kernel then reads ONE row per point. On CPU each gather of a
+per-cell array is a loop of its own; one row of ~24 numbers instead of seven
+arrays (two of them gathered through the face slots) makes known-cell evaluation
+~1.25x faster (`experiments/bench_evaluate.py`). The table is a function of the
+parameters, so gradients flow through it to `FieldParams` as before.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass, field as dataclass_field
 
 import jax
 import jax.numpy as jnp
 
 from .types import CELL_CONSTANT, CELL_GOAL, FieldGeometry, FieldParams
 
-__all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at"]
+__all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at", "KernelTable", "kernel_table", "vectors_at"]
 
 
 def bump(s):
@@ -57,23 +68,36 @@ def bump(s):
 
 
 def unit(v, eps=None):
-    """v / |v|, and 0 (with zero gradient) where |v| is 0."""
-    n2 = jnp.sum(v * v, axis=-1, keepdims=True)
+    """v / |v|, and 0 (with zero gradient) where |v| is 0.
+
+    |v|^2 is a dot product, not `sum(v * v)`: on CPU a vmapped sum over the few
+    coordinates is a slow reduction loop of its own, the batched dot is not
+    (~12 % of known-cell evaluation, `experiments/bench_evaluate.py`)."""
+    n2 = jnp.einsum("...i,...i->...", v, v)
     tiny = jnp.finfo(v.dtype).tiny if eps is None else eps
     ok = n2 > tiny
-    return jnp.where(ok, v * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    r = jax.lax.rsqrt(jnp.where(ok, n2, 1.0))
+    return jnp.where(ok[..., None], v * r[..., None], 0.0)
 
 
 def bump_parameter(rho, mask):
-    """(region index i, s) from face distances `rho (F,)` and the real-face `mask (F,)`."""
-    big = jnp.asarray(jnp.finfo(rho.dtype).max, rho.dtype)
+    """(region index i, s) from face distances `rho (F,)` and the real-face `mask (F,)`.
+
+    `mask=None`: every slot counts, padded ones carrying a huge distance (the
+    `KernelTable` convention), whose factor of the product is then exactly 1."""
     rho = jnp.maximum(rho, 0.0)  # a point a rounding error outside its cell sits on the face
-    masked = jnp.where(mask, rho, big)
+    if mask is None:
+        masked = rho
+        use = True
+    else:
+        big = jnp.asarray(jnp.finfo(rho.dtype).max, rho.dtype)
+        masked = jnp.where(mask, rho, big)
+        use = mask
     i = jnp.argmin(masked)
     ri = jnp.min(masked)  # = rho[i], without a dependent gather
     num = rho - ri
     den = rho + ri
-    use = mask & (jnp.arange(rho.shape[0]) != i)
+    use = use & (jnp.arange(rho.shape[0]) != i)
     ok = den > 0
     # den == 0 only at a vertex where face i and j meet (both distances 0):
     # the ratio 0 puts V on the cell field there, which points into the cell.
@@ -96,30 +120,112 @@ def goal_decay(dist, radius):
     return b + (1 - b) * (2 * t) * jax.lax.rsqrt(1 + 4 * t * t)
 
 
-def vector_at(geom: FieldGeometry, params: FieldParams, x, c):
-    """The field at one point `x (d,)` known to lie in cell `c` (int, -1 = none).
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class KernelTable:
+    """Every per-cell input of the kernel, one row per cell (`kernel_table`).
 
-    Returns `(d,)`; NaN when `c < 0` or the cell is not connected to the goal.
+    `rows (C, K)`, K = F (weighted offsets) + F d (weighted normals) + F d (face
+    vectors) + d (cell-field point) + 2 (constant-field flag, kind), in the
+    field's dtype. A padded face has offset `PAD_RHO` and normal 0, so its
+    distance is never the least and its factor of the bump product is exactly 1:
+    the kernel needs no face mask.
     """
+
+    rows: jax.Array
+    faces: int = dataclass_field(metadata=dict(static=True))
+
+
+def _pad_rho(dtype):
+    """The distance of a padded face: so large that `(PAD - r) / (PAD + r)` rounds to
+    exactly 1 for every real distance r, and finite (max / 4: no overflow in the sum)."""
+    return jnp.asarray(jnp.finfo(dtype).max / 4, dtype)
+
+
+def kernel_table(geom: FieldGeometry, params: FieldParams) -> KernelTable:
+    """The `KernelTable` of a field: what `vector_at` reads, gathered once.
+
+    Cheap (C rows, no point data) and differentiable in `params`; build it once
+    outside a loop over points or steps and pass it to `vector_at` in place of
+    the parameters."""
+    w = geom.face_weight
+    mask = geom.face_mask
+    C, F, d = geom.normals.shape
+    dt = geom.normals.dtype
+    wn = jnp.where(mask[..., None], geom.normals * w[..., None], 0.0)
+    wo = jnp.where(mask, w * geom.offsets, _pad_rho(dt))
+    vf = params.face_vectors[geom.face_slot].astype(dt)
+    kind = geom.cell_kind
+    # the cell field: unit(a - x), or unit(a) for a constant cell field
+    a = jnp.where((kind == CELL_GOAL)[:, None], geom.goal, params.attractor).astype(dt)
+    flags = jnp.stack([(kind == CELL_CONSTANT).astype(dt), kind.astype(dt)], axis=1)
+    rows = jnp.concatenate([wo, wn.reshape(C, F * d), vf.reshape(C, F * d), a, flags], axis=1)
+    return KernelTable(rows=rows, faces=F)
+
+
+def _undecayed(geom: FieldGeometry, table: KernelTable, x, c):
+    """The kernel at one point before the goal decay: `(V (d,), x, decays, valid)`,
+    `x` the point it was computed at (the goal for an invalid row) and `decays`
+    whether the goal decay applies (a goal cell)."""
+    F, d = table.faces, x.shape[0]
     valid = (c >= 0) & (c < geom.n_cells)
     c = jnp.where(valid, c, 0)
-    kind = geom.cell_kind[c]
+    # one gather per point; the barrier keeps XLA from re-gathering inside each
+    # consumer of the row (measured: ~6 % of the kernel's time)
+    row = jax.lax.optimization_barrier(table.rows[c])
+    o = F + F * d
+    wo, wn, vfs = row[:F], row[F:o].reshape(F, d), row[o:o + F * d].reshape(F, d)
+    a, const, kind = row[o + F * d:o + F * d + d], row[-2] > 0.5, row[-1]
     valid = valid & (kind >= 0) & jnp.all(jnp.isfinite(x))
     # an invalid row is computed at the goal (finite), then set to NaN: reverse mode
     # then multiplies its zero cotangent by finite partials, never 0 * NaN
     x = jnp.where(valid, x, geom.goal)
-    mask = geom.face_mask[c]
-    rho = geom.face_weight[c] * (geom.offsets[c] - geom.normals[c] @ x)
-    i, s = bump_parameter(rho, mask)
+    rho = wo - wn @ x
+    i, s = bump_parameter(rho, None)
     b = bump(s)
-    vf = params.face_vectors[geom.face_slot[c, i]]
-    is_goal = kind == CELL_GOAL
-    p = params.attractor[c]
+    vf = vfs[i]
     # the cell field: toward the goal (goal cell), constant (kind 2) or toward p
-    vc = unit(jnp.where(kind == CELL_CONSTANT, p, jnp.where(is_goal, geom.goal, p) - x))
+    vc = unit(a - jnp.where(const, 0.0, x))
     v = unit((1 - b) * vf + b * vc)
+    return v, x, kind == CELL_GOAL, valid
+
+
+def _decay_at(geom: FieldGeometry, x):
+    """`goal_decay` of the distance from `x (d,)` to the goal."""
     d2 = jnp.sum((geom.goal - x) ** 2)
     near = d2 > 0
     dist = jnp.where(near, jnp.sqrt(jnp.where(near, d2, 1.0)), 0.0)
-    v = v * jnp.where(is_goal, goal_decay(dist, geom.goal_radius), 1.0)
+    return goal_decay(dist, geom.goal_radius)
+
+
+def _table(geom, params) -> KernelTable:
+    return params if isinstance(params, KernelTable) else kernel_table(geom, params)
+
+
+def vector_at(geom: FieldGeometry, params, x, c):
+    """The field at one point `x (d,)` known to lie in cell `c` (int, -1 = none).
+
+    `params` is the field's `FieldParams`, or its `kernel_table` (what batched
+    callers pass: built once, not per point). Returns `(d,)`; NaN when `c < 0`
+    or the cell is not connected to the goal.
+    """
+    v, x, decays, valid = _undecayed(geom, _table(geom, params), x, c)
+    v = v * jnp.where(decays, _decay_at(geom, x), 1.0)
     return jnp.where(valid, v, jnp.nan)
+
+
+def vectors_at(geom: FieldGeometry, params, xs, cs):
+    """`vmap(vector_at)` over a block of points `xs (B, d)` in cells `cs (B,)`, the
+    goal decay computed only when some row of the block lies in a goal cell
+    (behind a `lax.cond`): most blocks of a large batch have none, and the decay
+    costs ~15 % of the kernel. Equal to `vector_at` row by row."""
+    table = _table(geom, params)
+    v, _, decays, valid = jax.vmap(lambda x, c: _undecayed(geom, table, x, c))(xs, cs)
+
+    def decayed(v):
+        x = jnp.where(valid[:, None], xs, geom.goal)  # as `_undecayed` computed it
+        f = jax.vmap(lambda x: _decay_at(geom, x))(x)
+        return v * jnp.where(decays, f, 1.0)[:, None]
+
+    v = jax.lax.cond(jnp.any(decays), decayed, lambda v: v, v)
+    return jnp.where(valid[:, None], v, jnp.nan)

@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._errors import JaxfieldError, StartError
-from .._field.kernel import vector_at
+from .._field.kernel import kernel_table, vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
 from .._rollout import Rollout, SubstepLevels, _track, kept_states, step_plan
@@ -388,7 +388,8 @@ def _track_body(field, poses, dt, goal_tol, noise_scale, key, limit, *, model, s
                 save_every, refine=REFINE):
     """`steps // save_every` is the saved poses' buffer (bucketed, see
     `jaxfield._rollout.step_plan`); `limit` (traced) the chunks to integrate."""
-    geom, params = field.geometry, field.params
+    geom = field.geometry
+    params = kernel_table(geom, field.params)  # gathered once, read by every step
     c0 = locate_points(geom, poses[:, :2])
     n = poses.shape[0]
     d0 = jnp.linalg.norm(poses[:, :2] - geom.goal, axis=1)
@@ -609,7 +610,8 @@ def _curv_one(geom, params, x, c):
 @jax.jit
 def _curv(field, points):
     cells = locate_points(field.geometry, points)
-    return jax.vmap(_curv_one, in_axes=(None, None, 0, 0))(field.geometry, field.params,
+    g = field.geometry
+    return jax.vmap(_curv_one, in_axes=(None, None, 0, 0))(g, kernel_table(g, field.params),
                                                           points, cells)
 
 
