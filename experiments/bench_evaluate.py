@@ -14,6 +14,8 @@ Prints ONE JSON object to stdout (progress lines go to stderr):
   points, ~3x slower, the reference of runs before blocking). `ratio_full_to_floor`
   is time(evaluate with known cells) / time(floor), measured in the same run, which
   holds on a noisy machine where absolute times do not;
+  `ratio_full_to_floor_interleaved` (what issue 18's target judges) is the median
+  ratio of back-to-back pairs, which holds even while the machine's speed drifts;
 * the same known-cell evaluation and floor in float64 (`jax.enable_x64(True)`,
   a field built inside the context);
 * the machine, and the targets with pass/fail booleans (reported as measured;
@@ -60,6 +62,7 @@ TARGETS = dict(
     located_points_per_s=3e6,  # >= 3 M points/s with point location over >= 10,000 cells
 )
 # issue 4 raises three of them
+TARGET_18_RATIO = 2.0  # issue 18: known-cell evaluation <= 2 x the blocked floor
 TARGETS_4 = dict(known_cells_points_per_s=15e6, ratio_full_to_floor=1.3, located_points_per_s=5e6)
 
 
@@ -151,6 +154,20 @@ def timed(fn, repeats: int) -> dict:
     )
 
 
+def interleaved_ratio(fn, floor, rounds: int) -> float:
+    """Median over `rounds` of time(fn) / time(floor), the two timed back to back
+    in each round: on a shared machine whose speed drifts by 2x within a minute
+    the ratio of two separate medians drifts with it, the paired ratio does not."""
+    rs = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        jax.block_until_ready(floor())
+        t1 = time.perf_counter()
+        jax.block_until_ready(fn())
+        rs.append((time.perf_counter() - t1) / (t1 - t0))
+    return statistics.median(rs)
+
+
 def _floor_one(normals, offsets, x, c):
     """The floor: gather cell c's hyperplanes, min of the affine distances. Nothing else."""
     return jnp.min(offsets[c] - normals[c] @ x)
@@ -196,6 +213,8 @@ def throughput(field, points, cells, repeats: int, *, full: bool = True) -> dict
     out["ratio_full_to_floor"] = (
         out["evaluate_known_cells"]["median_s"] / out["floor"]["median_s"]
     )
+    out["ratio_full_to_floor_interleaved"] = interleaved_ratio(
+        fns["evaluate_known_cells"], fns["floor"], max(repeats, 9))
     out["ratio_full_to_floor_min"] = out["evaluate_known_cells"]["min_s"] / out["floor"]["min_s"]
     out["ratio_full_to_floor_one_vmap"] = (
         out["evaluate_known_cells"]["median_s"] / out["floor_one_vmap"]["median_s"]
@@ -407,6 +426,14 @@ def main(argv=None):
                                         passed=bool(te["ratio_full_to_floor"] <= TARGETS_4["ratio_full_to_floor"])),
         located_ge_5M_points_per_s=dict(measured=lo, cells=te["n_cells"],
                                         passed=bool(lo >= TARGETS_4["located_points_per_s"] and te["n_cells"] >= 10_000)),
+    )
+    ri = {m: r["ratio_full_to_floor_interleaved"] for m, r in evals.items()}
+    result["targets_issue18"] = dict(
+        ratio_full_to_floor_le_2_0=dict(
+            target=TARGET_18_RATIO, statistic="median of back-to-back (floor, evaluate) pairs",
+            measured=ri[target_method], per_method=ri,
+            float64=result["evaluate_float64"][target_method]["ratio_full_to_floor_interleaved"],
+            passed=bool(ri[target_method] <= TARGET_18_RATIO)),
     )
     result["targets"]["all_passed"] = bool(
         all(v["passed"] for k, v in result["targets"].items() if isinstance(v, dict) and "passed" in v)

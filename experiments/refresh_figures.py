@@ -178,8 +178,8 @@ def _eval_table(A):
     judged = d["targets"]["judged_on"]["throughput_method"]
     nv = next(iter(f32.values()))["n_vertices"]
     rows = [f"| map ({nv:,} vertices) | cells | F | K0 | known cells | floor (blocked) | ratio | "
-            "floor (one vmap) | ratio | with location | locate alone |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "ratio, paired | floor (one vmap) | ratio | with location | locate alone |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for m, r in f32.items():
         name = f"{m} (targets)" if m == judged else m
         known = mps(r["evaluate_known_cells"]["points_per_s_median"])
@@ -193,7 +193,8 @@ def _eval_table(A):
         rows.append(
             f"| {name} | {r['n_cells']:,} | {r['max_faces']} | {r['grid_candidates_per_bucket']} | "
             f"{known} | {mps(r['floor']['points_per_s_median'])} M/s | "
-            f"{r['ratio_full_to_floor']:.2f} | {mps(r['floor_one_vmap']['points_per_s_median'])} "
+            f"{r['ratio_full_to_floor']:.2f} | {r['ratio_full_to_floor_interleaved']:.2f} | "
+            f"{mps(r['floor_one_vmap']['points_per_s_median'])} "
             f"M/s | {r['ratio_full_to_floor_one_vmap']:.2f} | {loc} | "
             f"{mps(r['locate']['points_per_s_median'])} M/s |")
     for m, r in f64.items():
@@ -203,7 +204,7 @@ def _eval_table(A):
             f"{mps(r['evaluate_known_cells']['points_per_s_median'])} M/s "
             f"({r['slowdown_vs_float32_known_cells']:.2f}x slower) | "
             f"{mps(r['floor']['points_per_s_median'])} M/s | {r['ratio_full_to_floor']:.2f} | "
-            "- | - | - | - |")
+            f"{r['ratio_full_to_floor_interleaved']:.2f} | - | - | - | - |")
     return "\n".join(rows)
 
 
@@ -223,6 +224,7 @@ def _eval_build(A):
 @figure("evaluate-targets", EVAL)
 def _eval_targets(A):
     t, t4 = A(EVAL)["targets"], A(EVAL)["targets_issue4"]
+    t18 = A(EVAL)["targets_issue18"]["ratio_full_to_floor_le_2_0"]
     b, k = t["build_10k_vertices_lt_1s"], t["known_cells_ge_10M_points_per_s"]
     r, loc = t["ratio_full_to_floor_le_1_5"], t["located_ge_3M_points_per_s"]
     return (f"build < 1 s {yes(b['passed'])} ({sec(b['measured_wall_s'])} s); >= 10 / 15 M "
@@ -233,7 +235,10 @@ def _eval_targets(A):
             f"{t4['ratio_full_to_floor_le_1_3']['measured_vs_one_vmap_floor']:.2f} against the "
             f"one-vmap floor); >= 3 / 5 M points/s with location over >= 10,000 cells "
             f"{yes(loc['passed'] and t4['located_ge_5M_points_per_s']['passed'])} "
-            f"({mps(loc['measured_points_per_s'])} M/s)")
+            f"({mps(loc['measured_points_per_s'])} M/s); issue 18, ratio to the blocked floor "
+            f"<= 2.0 in paired timings {yes(t18['passed'])} ({t18['measured']:.2f}; per "
+            "decomposition " + ", ".join(f"{m} {v:.2f}" for m, v in t18["per_method"].items())
+            + f"; float64 {t18['float64']:.2f})")
 
 
 @figure("scale-blocked", EVAL)
@@ -241,7 +246,7 @@ def _scale_blocked(A):
     d = A(EVAL)
     tri = d["evaluate_float32"]["triangles"]
     floors = [r["floor"]["points_per_s_median"] for r in d["evaluate_float32"].values()]
-    ratios = [r["ratio_full_to_floor"] for r in d["evaluate_float32"].values()]
+    ratios = [r["ratio_full_to_floor_interleaved"] for r in d["evaluate_float32"].values()]
     return (f"On the {tri['n_vertices']:,}-vertex triangle map ({tri['n_cells']:,} cells, "
             f"{d['n_points']:,} points, float32, `experiments/results/bench_evaluate.json`) "
             f"known-cell evaluation runs at "
@@ -252,7 +257,7 @@ def _scale_blocked(A):
             f"equal the single `vmap` to rounding (1.8e-7). The same blocking speeds up the bare "
             f"\"floor\" (gather each point's hyperplanes, min of the affine distances) ~3x, to "
             f"{span(floors, mps)} M points/s over the three decompositions, so the kernel is "
-            f"{span(ratios, lambda x: f'{x:.1f}')}x that floor")
+            f"{span(ratios, lambda x: f'{x:.1f}')}x that floor (paired timings)")
 
 
 # --------------------------------------------------------------------- bench_rollout
