@@ -872,8 +872,10 @@ def _cache_second(A):
             f"XLA's share fell from {a['backend_compile_s']:.1f} s to "
             f"{b['backend_compile_s']:.2f} s, and tracing + lowering "
             f"({b['trace_s'] + b['lower_s']:.1f} s), which the cache does not store, is most of "
-            f"what is left. A map the cache has not seen still compiles: "
-            f"{u['compile_s']:.1f} s")
+            f"what is left. A map the cache has not seen, padded to the sizes the first "
+            f"map recorded (`shared_shapes`), found {u['cache_hits']:.0f} of its "
+            f"{u['cache_hits'] + u['cache_misses']:.0f} programs there and spent "
+            f"{u['compile_s']:.1f} s on compilation (XLA {u['backend_compile_s']:.2f} s)")
 
 
 # ------------------------------------------------------------------------------ engine

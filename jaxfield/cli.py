@@ -379,13 +379,31 @@ def _cmd_build(args) -> int:
     return 0
 
 
+#: the most work (points evaluated, or trajectory steps) a command pads its field for
+#: (`_shared`): padded face slots and location candidates make a step up to ~2x
+#: slower, which beyond ~10^7 trajectory steps (~4 s on a 2-core CPU) costs more
+#: than the compile it saves
+SHARE_POINTS = 20_000_000
+SHARE_STEPS = 10_000_000
+
+
+def _shared(args, field, work: int, limit: int):
+    """`field` padded to sizes the compilation cache may already hold programs for
+    (`jaxfield._cache.shared_shapes`), when the command's `work` is at most `limit`;
+    as it is with the cache off or for bigger work."""
+    from jaxfield._cache import shared_shapes
+
+    cache = getattr(args, "cache_dir", None)
+    return shared_shapes(field, cache) if work <= limit else field
+
+
 def _cmd_eval(args) -> int:
     import jax
     import jaxfield as jf
 
     out = _parent_ok(args.out)
-    field = jf.load_field(args.field)
     pts = _load_points(args.points)
+    field = _shared(args, jf.load_field(args.field), len(pts), SHARE_POINTS)
     with _stage(f"evaluating {len(pts):,} points (incl. compile)"):
         v = np.asarray(jax.block_until_ready(jf.evaluate(field, pts)), dtype=np.float64)
     _save_array(out, v)
@@ -421,14 +439,14 @@ def _cmd_rollout(args) -> int:
 
     out = _parent_ok(args.out)
     field = jf.load_field(args.field)
-    if args.starts_file is not None:
-        starts = _load_points(args.starts_file)
-    else:
-        n = 100 if args.starts is None else args.starts
-        if n < 1:
-            raise ValueError(f"--starts must be >= 1, got {n}")
-        starts = _random_starts(field, n, np.random.default_rng(args.seed))
+    starts = None if args.starts_file is None else _load_points(args.starts_file)
+    n = len(starts) if starts is not None else 100 if args.starts is None else args.starts
+    if n < 1:
+        raise ValueError(f"--starts must be >= 1, got {n}")
     steps = args.steps if args.steps is not None else _auto_steps(field, args.dt)
+    field = _shared(args, field, n * steps, SHARE_STEPS)
+    if starts is None:
+        starts = _random_starts(field, n, np.random.default_rng(args.seed))
     k = args.save_every
     steps = -(-steps // k) * k
     chunk = args.chunk_size
@@ -471,7 +489,7 @@ def _cmd_plot(args) -> int:
     from jaxfield.plot import figure, save_figure
 
     out = _parent_ok(args.out)
-    field = jf.load_field(args.field)
+    field = _shared(args, jf.load_field(args.field), 0, 0)  # a grid and a few curves
     r = None
     if args.rollout_file is not None:
         try:
@@ -776,8 +794,9 @@ def main(argv=None) -> int:
         # JAX's persistent compilation cache, around the command only: a later
         # process running the same command on the same field loads the compiled
         # programs instead of compiling them again
-        with warnings.catch_warnings(), compilation_cache(disable=args.no_cache):
+        with warnings.catch_warnings(), compilation_cache(disable=args.no_cache) as cache:
             warnings.showwarning = one_line_warning
+            args.cache_dir = cache
             return args.func(args)
     except (JaxfieldError, ValueError, OSError) as e:
         print(f"{_PROG}: error: {_one_line(e)}", file=sys.stderr)

@@ -101,3 +101,88 @@ def test_flag_is_in_help(capsys):
 
     assert main(["--help"]) == 0
     assert "--no-cache" in capsys.readouterr().out
+
+
+def test_padded_field_evaluates_and_rolls_out_the_same():
+    """`pad_field` to larger sizes (what the command line does to share compiled
+    programs between maps) changes no vector, cell id or trajectory."""
+    import jaxfield as jf
+    from jaxfield._cache import headroom
+    from jaxfield._field.pack import field_shapes, pad_field
+
+    field = jf.build_field(jf.example_environment("office"))
+    big = pad_field(field, headroom(field_shapes(field)))
+    assert field_shapes(big) == headroom(field_shapes(field))
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(field.info.complex.bounds)
+    pts = rng.uniform(lo - 0.5, hi + 0.5, (4000, 2))
+    np.testing.assert_array_equal(np.asarray(jf.locate(big, pts)), np.asarray(jf.locate(field, pts)))
+    np.testing.assert_allclose(np.asarray(jf.evaluate(big, pts)), np.asarray(jf.evaluate(field, pts)),
+                               atol=1e-6, equal_nan=True)
+    starts = pts[np.asarray(jf.locate(field, pts)) >= 0][:16]
+    r0 = jf.rollout(field, starts, dt=0.05, steps=400)
+    r1 = jf.rollout(big, starts, dt=0.05, steps=400)
+    np.testing.assert_array_equal(np.asarray(r1.reached), np.asarray(r0.reached))
+    np.testing.assert_allclose(np.asarray(r1.positions), np.asarray(r0.positions), atol=1e-5)
+
+
+def test_shared_shapes_reuses_recorded_sizes(tmp_path):
+    """The first field records its sizes with headroom; a map of up to twice the
+    cells is padded to the same sizes; a much smaller map (more than 4x padding)
+    and a field that does not fit get their own record; no directory, no padding."""
+    import jaxfield as jf
+    from maps import random_clutter, u_trap
+
+    from jaxfield._cache import SHAPES_FILE, headroom, shared_shapes
+    from jaxfield._field.pack import field_shapes
+
+    office = jf.build_field(jf.example_environment("office"))
+    clutter = jf.build_field(random_clutter(1, n_obstacles=30))
+    small = jf.build_field(u_trap())
+    assert shared_shapes(office, None) is office
+    a = shared_shapes(office, tmp_path)
+    assert field_shapes(a) == headroom(field_shapes(office))
+    b = shared_shapes(clutter, tmp_path)
+    assert field_shapes(clutter)["cells"] > field_shapes(office)["cells"] // 2
+    assert field_shapes(b) == field_shapes(a)
+    assert len(json.loads((tmp_path / SHAPES_FILE).read_text())) == 1
+    c = shared_shapes(small, tmp_path)
+    assert field_shapes(c) == headroom(field_shapes(small))
+    assert len(json.loads((tmp_path / SHAPES_FILE).read_text())) == 2
+    (tmp_path / SHAPES_FILE).write_text("not json")  # a damaged file: start again
+    assert field_shapes(shared_shapes(office, tmp_path)) == headroom(field_shapes(office))
+
+
+def test_unseen_map_of_similar_size_loads_compiled_programs(tmp_path):
+    """`jaxfield eval` on the office map, then in a fresh process on another map
+    (more cells, more faces per cell): the second compiles nothing XLA already
+    compiled for the first (it is padded to the first's recorded sizes)."""
+    import jaxfield as jf
+    from maps import random_clutter
+
+    jf.save_field(jf.build_field(jf.example_environment("office")), tmp_path / "a.npz")
+    jf.save_field(jf.build_field(random_clutter(1, n_obstacles=30)), tmp_path / "b.npz")
+    np.save(tmp_path / "p.npy", np.array([[1.0, 3.0], [12.0, 6.0], [5.0, 5.0]]))
+    cache = tmp_path / "cache"
+    first = _cli(tmp_path, cache, "eval", "a.npz", "p.npy", "--out", "v.npy")
+    misses = first.get("/jax/compilation_cache/cache_misses", 0)
+    assert misses >= 1
+    other = _cli(tmp_path, cache, "eval", "b.npz", "p.npy", "--out", "w.npy")
+    assert other.get("/jax/compilation_cache/cache_misses", 0) == 0
+    assert other.get("/jax/compilation_cache/cache_hits", 0) == misses
+
+
+def test_command_line_pads_only_small_work(tmp_path):
+    """Padding slows each step (extra face slots and candidates), so the command line
+    pads a field only for work that is small next to a compile."""
+    import argparse
+
+    import jaxfield as jf
+    from jaxfield.cli import SHARE_STEPS, _shared
+    from jaxfield._field.pack import field_shapes
+
+    field = jf.build_field(jf.example_environment("office"))
+    args = argparse.Namespace(cache_dir=tmp_path)
+    assert field_shapes(_shared(args, field, SHARE_STEPS, SHARE_STEPS)) != field_shapes(field)
+    assert _shared(args, field, SHARE_STEPS + 1, SHARE_STEPS) is field
+    assert _shared(argparse.Namespace(cache_dir=None), field, 1, SHARE_STEPS) is field

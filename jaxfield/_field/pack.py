@@ -17,7 +17,8 @@ from .._plan import Plan
 from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
 
 __all__ = ["round_faces", "build_grid", "grid_of", "regrid", "plan_arrays", "pack_geometry",
-           "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket", "pad_rows"]
+           "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket", "pad_rows",
+           "SHAPE_KEYS", "field_shapes", "fits", "pad_field"]
 
 
 def round_faces(f: int) -> int:
@@ -414,3 +415,77 @@ def pack_geometry(
             grid["shape"], grid["strides"], cells, over, edges)
     geom = FieldGeometry(**dict(zip(names, to_device(host, dtype))))
     return geom, float(goal_radius)
+
+
+#: the array sizes of a packed field that its compiled programs depend on (besides
+#: the dimension and dtype): cell rows, face slots per cell, face-vector rows, grid
+#: rows, primary and overflow candidate columns, grid breakpoints per axis
+SHAPE_KEYS = ("cells", "faces", "slots", "grid_rows", "grid_cols", "overflow_cols", "edge_cols")
+
+
+def field_shapes(field) -> dict:
+    """The padded sizes of `field`'s arrays (`SHAPE_KEYS`), plus `dim` and `dtype`."""
+    g = field.geometry
+    return dict(cells=int(g.n_cells), faces=int(g.max_faces),
+                slots=int(field.params.face_vectors.shape[0]),
+                grid_rows=int(g.grid_cells.shape[0]), grid_cols=int(g.grid_cells.shape[1]),
+                overflow_cols=int(g.grid_overflow.shape[1]), edge_cols=int(g.grid_edges.shape[1]),
+                dim=int(g.dim), dtype=str(np.dtype(g.normals.dtype)))
+
+
+def fits(shapes: dict, into: dict) -> bool:
+    """Whether a field of `shapes` can be padded to `into` (`pad_field`): same
+    dimension and dtype, no size smaller, and a uniform grid stays uniform (no
+    breakpoints) while a rectilinear one keeps some."""
+    if shapes["dim"] != into["dim"] or shapes["dtype"] != into["dtype"]:
+        return False
+    if (shapes["edge_cols"] == 0) != (into["edge_cols"] == 0):
+        return False
+    return all(into[k] >= shapes[k] for k in SHAPE_KEYS)
+
+
+def pad_field(field, shapes: dict):
+    """`field` with its arrays padded to the larger sizes `shapes` (`field_shapes`
+    keys; `fits(field_shapes(field), shapes)` must hold): more padded cells (no
+    faces, unreachable), face slots (masked, no neighbour), face-vector rows,
+    grid rows and candidate columns (-1) and breakpoints (+inf), all as
+    `pack_geometry` pads. Evaluations and rollouts are unchanged (to rounding:
+    a longer product of exact 1s may associate differently); the point is that
+    fields of different maps padded to the same sizes run the same compiled
+    programs (`jaxfield._cache.shared_shapes`)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    have = field_shapes(field)
+    if not fits(have, shapes):
+        raise ValueError(f"a field of sizes {have} cannot be padded to {shapes}")
+    if all(have[k] == shapes[k] for k in SHAPE_KEYS):
+        return field
+    g, p = field.geometry, field.params
+    C, F = shapes["cells"], shapes["faces"]
+
+    def rows_cols(a, fill, rows=C, cols=None):
+        a = np.asarray(a)
+        a = pad_rows(a, rows, fill)
+        if cols is not None and a.ndim >= 2 and a.shape[1] < cols:
+            pad = np.full((a.shape[0], cols - a.shape[1]) + a.shape[2:], fill, a.dtype)
+            a = np.concatenate([a, pad], axis=1)
+        return jnp.asarray(a)
+
+    geom = dataclasses.replace(
+        g,
+        normals=rows_cols(g.normals, 0, cols=F), offsets=rows_cols(g.offsets, 1, cols=F),
+        face_mask=rows_cols(g.face_mask, False, cols=F),
+        face_weight=rows_cols(g.face_weight, 0, cols=F),
+        neighbor=rows_cols(g.neighbor, -1, cols=F), face_corner=rows_cols(g.face_corner, False, cols=F),
+        face_slot=rows_cols(g.face_slot, 0, cols=F), exit_face=rows_cols(g.exit_face, -1),
+        cell_kind=rows_cols(g.cell_kind, CELL_UNREACHABLE),
+        grid_cells=rows_cols(g.grid_cells, -1, rows=shapes["grid_rows"], cols=shapes["grid_cols"]),
+        grid_overflow=rows_cols(g.grid_overflow, -1, rows=shapes["grid_rows"],
+                                cols=shapes["overflow_cols"]),
+        grid_edges=jnp.asarray(_cols(np.asarray(g.grid_edges), shapes["edge_cols"], np.inf)),
+    )
+    params = dataclasses.replace(p, attractor=rows_cols(p.attractor, 0),
+                                 face_vectors=rows_cols(p.face_vectors, 0, rows=shapes["slots"]))
+    return dataclasses.replace(field, geometry=geom, params=params)
