@@ -19,7 +19,7 @@ global JAX setting. The command line runs each command inside
 
 The cache stores programs by their exact array shapes, and a new map's packed
 arrays rarely land in the same buckets as an earlier map's. So the command line
-pads every field it loads (`shared_shapes`) to sizes recorded in the cache
+pads the field it loads (`jaxfield._field.pack.shared_shapes`) to sizes recorded in the cache
 directory (`shapes.json`): the smallest recorded sizes that hold the field, or,
 when none do, the field's own sizes with headroom (`headroom`: twice the cell and
 grid rows, four more face slots, ...), which are then recorded. A later map of up
@@ -27,19 +27,17 @@ to twice the cells then runs the programs compiled for the first one, loaded
 from disk. The cost: padded cells only take memory, but the extra face slots
 and candidate columns make evaluation with location up to ~2x slower (office
 map, 10^6 points: 1.97x; 1.21x without the extra face slots), so the command
-line pads only commands whose work is small next to a compile (`cli._shared`).
+line pads only for commands whose work is small next to a compile
+(`cli._shared`).
 """
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["cache_dir", "compilation_cache", "enable_compilation_cache", "shared_shapes",
-           "headroom"]
+__all__ = ["cache_dir", "compilation_cache", "enable_compilation_cache"]
 
 #: environment variables read here
 ENV_DIR = "JAXFIELD_CACHE_DIR"
@@ -129,71 +127,3 @@ def compilation_cache(path: str | os.PathLike | None = None, *, disable: bool = 
                 jax.config.update(k, v)
             cc.reset_cache()
 
-
-#: the file in the cache directory listing the padded sizes programs were compiled for
-SHAPES_FILE = "shapes.json"
-#: a recorded size is used only if it pads the field's cells at most this much
-MAX_CELL_PADDING = 4
-
-
-def headroom(shapes: dict) -> dict:
-    """Sizes a little larger than `shapes` (`jaxfield._field.pack.field_shapes`), so
-    that maps of up to twice the cells and four more faces per cell fit: cell, slot
-    and grid rows and breakpoints doubled, faces + 4, candidate columns + 2,
-    overflow columns doubled."""
-    out = dict(shapes)
-    out.update(cells=2 * shapes["cells"], faces=shapes["faces"] + 4,
-               grid_rows=2 * shapes["grid_rows"], grid_cols=shapes["grid_cols"] + 2,
-               overflow_cols=2 * shapes["overflow_cols"], edge_cols=2 * shapes["edge_cols"])
-    out["slots"] = max(2 * shapes["slots"], out["cells"] * out["faces"])
-    return out
-
-
-def _recorded(directory: Path) -> list:
-    try:
-        with open(directory / SHAPES_FILE) as f:
-            rec = json.load(f)
-        return [r for r in rec if isinstance(r, dict)] if isinstance(rec, list) else []
-    except (OSError, ValueError):
-        return []
-
-
-def _record(directory: Path, shapes: dict) -> None:
-    """Append `shapes` to the directory's list (atomically: write, then rename)."""
-    rec = _recorded(directory)
-    if shapes in rec:
-        return
-    try:
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".shapes", suffix=".json")
-        with os.fdopen(fd, "w") as f:
-            json.dump(rec + [shapes], f)
-        os.replace(tmp, directory / SHAPES_FILE)
-    except OSError:
-        pass  # a read-only cache still serves what it holds
-
-
-def shared_shapes(field, directory: str | os.PathLike | None):
-    """`field` padded to sizes whose programs the cache in `directory` may hold.
-
-    The smallest recorded sizes (`shapes.json`) that hold the field and pad its
-    cell rows at most `MAX_CELL_PADDING`-fold; otherwise `headroom` of the field's
-    own sizes, recorded for the next map. `directory=None` (cache off) and fields
-    that are not packed polygonal fields (CAD) are returned as they are.
-    Evaluations and rollouts of the padded field equal the field's (to rounding).
-    """
-    from ._field.pack import SHAPE_KEYS, field_shapes, fits, pad_field
-    from ._field.types import Field
-
-    if directory is None or not isinstance(field, Field):
-        return field
-    directory = Path(directory)
-    have = field_shapes(field)
-    ok = [r for r in _recorded(directory)
-          if set(SHAPE_KEYS) <= set(r) and "dim" in r and "dtype" in r and fits(have, r)
-          and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
-    if ok:
-        target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
-    else:
-        target = headroom(have)
-        _record(directory, target)
-    return pad_field(field, target)

@@ -389,9 +389,9 @@ SHARE_STEPS = 10_000_000
 
 def _shared(args, field, work: int, limit: int):
     """`field` padded to sizes the compilation cache may already hold programs for
-    (`jaxfield._cache.shared_shapes`), when the command's `work` is at most `limit`;
+    (`jaxfield._field.pack.shared_shapes`), when the command's `work` is at most `limit`;
     as it is with the cache off or for bigger work."""
-    from jaxfield._cache import shared_shapes
+    from jaxfield._field.pack import shared_shapes
 
     cache = getattr(args, "cache_dir", None)
     return shared_shapes(field, cache) if work <= limit else field

@@ -107,8 +107,7 @@ def test_padded_field_evaluates_and_rolls_out_the_same():
     """`pad_field` to larger sizes (what the command line does to share compiled
     programs between maps) changes no vector, cell id or trajectory."""
     import jaxfield as jf
-    from jaxfield._cache import headroom
-    from jaxfield._field.pack import field_shapes, pad_field
+    from jaxfield._field.pack import field_shapes, headroom, pad_field
 
     field = jf.build_field(jf.example_environment("office"))
     big = pad_field(field, headroom(field_shapes(field)))
@@ -120,8 +119,9 @@ def test_padded_field_evaluates_and_rolls_out_the_same():
     np.testing.assert_allclose(np.asarray(jf.evaluate(big, pts)), np.asarray(jf.evaluate(field, pts)),
                                atol=1e-6, equal_nan=True)
     starts = pts[np.asarray(jf.locate(field, pts)) >= 0][:16]
-    r0 = jf.rollout(field, starts, dt=0.05, steps=400)
-    r1 = jf.rollout(big, starts, dt=0.05, steps=400)
+    kw = dict(dt=0.05, steps=400, integrator="euler")  # the smallest program to compile
+    r0 = jf.rollout(field, starts, **kw)
+    r1 = jf.rollout(big, starts, **kw)
     np.testing.assert_array_equal(np.asarray(r1.reached), np.asarray(r0.reached))
     np.testing.assert_allclose(np.asarray(r1.positions), np.asarray(r0.positions), atol=1e-5)
 
@@ -133,8 +133,7 @@ def test_shared_shapes_reuses_recorded_sizes(tmp_path):
     import jaxfield as jf
     from maps import random_clutter, u_trap
 
-    from jaxfield._cache import SHAPES_FILE, headroom, shared_shapes
-    from jaxfield._field.pack import field_shapes
+    from jaxfield._field.pack import SHAPES_FILE, field_shapes, headroom, shared_shapes
 
     office = jf.build_field(jf.example_environment("office"))
     clutter = jf.build_field(random_clutter(1, n_obstacles=30))

@@ -123,7 +123,7 @@ def test_blocked_kernel_equals_one_point_kernel_and_its_gradients(random_fields)
 
     rng = np.random.default_rng(5)
     with jax.enable_x64(True):
-        for field in random_fields:
+        for field in (random_fields[0], random_fields[-1]):  # triangles; up to 8 faces
             g, prm = field.geometry, field.params
             pts, cells = sample_in_cells(field.info.complex, 3, rng)
             goal_cells = np.flatnonzero(np.asarray(g.cell_kind) == 1)
@@ -131,15 +131,16 @@ def test_blocked_kernel_equals_one_point_kernel_and_its_gradients(random_fields)
             assert near_goal.any() and (~near_goal).any()
             pts[:2], cells[:2] = np.nan, -1  # invalid rows
             pts, cells = jnp.asarray(pts), jnp.asarray(cells, jnp.int32)
-            one = lambda p: jax.vmap(lambda x, c: vector_at(g, p, x, c))(pts, cells)  # noqa: E731
-            want = one(prm)
+            one = jax.jit(lambda p, x, c: jax.vmap(lambda x, c: vector_at(g, p, x, c))(x, c))
+            blocked = jax.jit(lambda p, x, c: vectors_at(g, kernel_table(g, p), x, c))
+            want = one(prm, pts, cells)
             for rows in (np.arange(len(cells)), np.flatnonzero(~near_goal)):
-                got = vectors_at(g, kernel_table(g, prm), pts[rows], cells[rows])
+                got = blocked(prm, pts[rows], cells[rows])
                 np.testing.assert_allclose(np.asarray(got), np.asarray(want)[rows], atol=1e-14)
             w = jnp.asarray(rng.normal(size=want.shape))
             loss = lambda v: jnp.sum(jnp.where(jnp.isfinite(v), v, 0.0) * w)  # noqa: E731
-            g1 = jax.grad(lambda p: loss(one(p)))(prm)
-            g2 = jax.grad(lambda p: loss(vectors_at(g, kernel_table(g, p), pts, cells)))(prm)
+            g1 = jax.jit(jax.grad(lambda p: loss(one(p, pts, cells))))(prm)
+            g2 = jax.jit(jax.grad(lambda p: loss(blocked(p, pts, cells))))(prm)
             for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2)):
                 assert np.isfinite(np.asarray(b)).all()
                 np.testing.assert_allclose(np.asarray(b), np.asarray(a), atol=1e-12)

@@ -29,9 +29,10 @@ Batched callers first gather every per-cell input of the kernel into one table
 vectors, its cell-field point and its kind) and pass that in place of the
 parameters: the kernel then reads ONE row per point. On CPU each gather of a
 per-cell array is a loop of its own; one row of ~24 numbers instead of seven
-arrays (two of them gathered through the face slots) makes known-cell evaluation
-~1.25x faster (`experiments/bench_evaluate.py`). The table is a function of the
-parameters, so gradients flow through it to `FieldParams` as before.
+arrays (two of them gathered through the face slots) made known-cell evaluation
+~1.25x faster on its own (`experiments/bench_evaluate.py`). The table is a
+function of the parameters, so gradients flow through it to `FieldParams` as
+before.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ import jax.numpy as jnp
 
 from .types import CELL_CONSTANT, CELL_GOAL, FieldGeometry, FieldParams
 
-__all__ = ["bump", "unit", "bump_parameter", "vector_at", "slack_at", "KernelTable", "kernel_table", "vectors_at"]
+__all__ = ["bump", "unit", "bump_parameter", "vector_at", "vectors_at", "slack_at", "KernelTable",
+           "kernel_table"]
 
 
 def bump(s):
@@ -127,7 +129,7 @@ class KernelTable:
 
     `rows (C, K)`, K = F (weighted offsets) + F d (weighted normals) + F d (face
     vectors) + d (cell-field point) + 2 (constant-field flag, kind), in the
-    field's dtype. A padded face has offset `PAD_RHO` and normal 0, so its
+    field's dtype. A padded face has offset `_pad_rho` and normal 0, so its
     distance is never the least and its factor of the bump product is exactly 1:
     the kernel needs no face mask.
     """

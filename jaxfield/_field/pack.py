@@ -9,16 +9,23 @@ puts the two together.
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import jax
 
 from .._geometry.complex import CellComplex
 from .._plan import Plan
-from .types import CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, FieldGeometry, float_dtype
+from .types import (CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, Field, FieldGeometry,
+                    float_dtype)
 
 __all__ = ["round_faces", "build_grid", "grid_of", "regrid", "plan_arrays", "pack_geometry",
-           "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket", "pad_rows",
-           "SHAPE_KEYS", "field_shapes", "fits", "pad_field"]
+           "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket",
+           "pad_rows", "SHAPE_KEYS", "field_shapes", "fits", "pad_field", "headroom",
+           "shared_shapes"]
 
 
 def round_faces(f: int) -> int:
@@ -452,7 +459,7 @@ def pad_field(field, shapes: dict):
     `pack_geometry` pads. Evaluations and rollouts are unchanged (to rounding:
     a longer product of exact 1s may associate differently); the point is that
     fields of different maps padded to the same sizes run the same compiled
-    programs (`jaxfield._cache.shared_shapes`)."""
+    programs (`shared_shapes`)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -478,7 +485,8 @@ def pad_field(field, shapes: dict):
         normals=rows_cols(g.normals, 0, cols=F), offsets=rows_cols(g.offsets, 1, cols=F),
         face_mask=rows_cols(g.face_mask, False, cols=F),
         face_weight=rows_cols(g.face_weight, 0, cols=F),
-        neighbor=rows_cols(g.neighbor, -1, cols=F), face_corner=rows_cols(g.face_corner, False, cols=F),
+        neighbor=rows_cols(g.neighbor, -1, cols=F),
+        face_corner=rows_cols(g.face_corner, False, cols=F),
         face_slot=rows_cols(g.face_slot, 0, cols=F), exit_face=rows_cols(g.exit_face, -1),
         cell_kind=rows_cols(g.cell_kind, CELL_UNREACHABLE),
         grid_cells=rows_cols(g.grid_cells, -1, rows=shapes["grid_rows"], cols=shapes["grid_cols"]),
@@ -489,3 +497,69 @@ def pad_field(field, shapes: dict):
     params = dataclasses.replace(p, attractor=rows_cols(p.attractor, 0),
                                  face_vectors=rows_cols(p.face_vectors, 0, rows=shapes["slots"]))
     return dataclasses.replace(field, geometry=geom, params=params)
+
+
+#: the file in the cache directory listing the padded sizes programs were compiled for
+SHAPES_FILE = "shapes.json"
+#: a recorded size is used only if it pads the field's cells at most this much
+MAX_CELL_PADDING = 4
+
+
+def headroom(shapes: dict) -> dict:
+    """Sizes a little larger than `shapes` (`jaxfield._field.pack.field_shapes`), so
+    that maps of up to twice the cells and four more faces per cell fit: cell, slot
+    and grid rows and breakpoints doubled, faces + 4, candidate columns + 2,
+    overflow columns doubled."""
+    out = dict(shapes)
+    out.update(cells=2 * shapes["cells"], faces=shapes["faces"] + 4,
+               grid_rows=2 * shapes["grid_rows"], grid_cols=shapes["grid_cols"] + 2,
+               overflow_cols=2 * shapes["overflow_cols"], edge_cols=2 * shapes["edge_cols"])
+    out["slots"] = max(2 * shapes["slots"], out["cells"] * out["faces"])
+    return out
+
+
+def _recorded(directory: Path) -> list:
+    try:
+        with open(directory / SHAPES_FILE) as f:
+            rec = json.load(f)
+        return [r for r in rec if isinstance(r, dict)] if isinstance(rec, list) else []
+    except (OSError, ValueError):
+        return []
+
+
+def _record(directory: Path, shapes: dict) -> None:
+    """Append `shapes` to the directory's list (atomically: write, then rename)."""
+    rec = _recorded(directory)
+    if shapes in rec:
+        return
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".shapes", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(rec + [shapes], f)
+        os.replace(tmp, directory / SHAPES_FILE)
+    except OSError:
+        pass  # a read-only cache still serves what it holds
+
+
+def shared_shapes(field, directory: str | os.PathLike | None):
+    """`field` padded to sizes whose programs the cache in `directory` may hold.
+
+    The smallest recorded sizes (`shapes.json`) that hold the field and pad its
+    cell rows at most `MAX_CELL_PADDING`-fold; otherwise `headroom` of the field's
+    own sizes, recorded for the next map. `directory=None` (cache off) and fields
+    that are not packed polygonal fields (CAD) are returned as they are.
+    Evaluations and rollouts of the padded field equal the field's (to rounding).
+    """
+    if directory is None or not isinstance(field, Field):
+        return field
+    directory = Path(directory)
+    have = field_shapes(field)
+    ok = [r for r in _recorded(directory)
+          if set(SHAPE_KEYS) <= set(r) and "dim" in r and "dtype" in r and fits(have, r)
+          and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
+    if ok:
+        target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
+    else:
+        target = headroom(have)
+        _record(directory, target)
+    return pad_field(field, target)
