@@ -20,6 +20,7 @@ import numpy as np
 import jax
 
 from .._errors import FieldFileError
+from .pack import to_device
 from .types import Field, FieldGeometry, FieldInfo, FieldParams
 
 __all__ = ["save_field", "load_field", "FORMAT_VERSION"]
@@ -73,15 +74,6 @@ def save_field(field: Field, path) -> None:
         np.savez_compressed(fh, **arrays)
 
 
-def _on_device(arrays: dict) -> dict:
-    """The arrays on the device with the dtypes `jnp.asarray` would give them, cast on
-    the host: `jnp.asarray` of a float64 array without x64 compiles a conversion
-    for every new shape (a fresh process loading a new map's field paid several)."""
-    host = {k: np.asarray(a) for k, a in arrays.items()}
-    host = {k: a.astype(jax.dtypes.canonicalize_dtype(a.dtype)) for k, a in host.items()}
-    return dict(zip(host, jax.device_put(list(host.values()))))
-
-
 def load_field(path) -> Field:
     """Read a field written by `save_field`; a corrupt file or another format
     version raises `FieldFileError`."""
@@ -106,10 +98,14 @@ def load_field(path) -> Field:
             data["geometry/grid_edges"] = np.zeros((n.shape[2], 0), n.dtype)
         if "geometry/face_corner" not in data:  # written before the corner flags
             data["geometry/face_corner"] = np.zeros(data["geometry/face_mask"].shape, bool)
-        geom = FieldGeometry(**_on_device({f.name: data["geometry/" + f.name]
-                                           for f in fields(FieldGeometry)}))
-        params = FieldParams(**_on_device({f.name: data["params/" + f.name]
-                                           for f in fields(FieldParams)}))
+        # cast on the host, one transfer (`pack.to_device`): `jnp.asarray` of float64
+        # arrays without x64 compiled a conversion for every new map's shapes
+        dtype = jax.dtypes.canonicalize_dtype(data["geometry/normals"].dtype)
+        gn, pn = [f.name for f in fields(FieldGeometry)], [f.name for f in fields(FieldParams)]
+        arrays = to_device([data["geometry/" + k] for k in gn] + [data["params/" + k] for k in pn],
+                           dtype)
+        geom = FieldGeometry(**dict(zip(gn, arrays[:len(gn)])))
+        params = FieldParams(**dict(zip(pn, arrays[len(gn):])))
     except KeyError as e:
         raise FieldFileError(f"{path}: field file is missing array {e}") from None
     cx = plan = env = None

@@ -330,10 +330,12 @@ def plan_arrays(cx: CellComplex, plan: Plan, face_slot: np.ndarray, max_faces: i
 
 
 def _cols(a, cols: int, fill):
+    """`a (rows, k, ...)` with columns of `fill` appended up to `cols` (host side)."""
     a = np.asarray(a)
     if a.shape[1] >= cols:
         return a
-    return np.concatenate([a, np.full((a.shape[0], cols - a.shape[1]), fill, a.dtype)], axis=1)
+    pad = np.full((a.shape[0], cols - a.shape[1]) + a.shape[2:], fill, a.dtype)
+    return np.concatenate([a, pad], axis=1)
 
 
 def _bucket_grid(grid: dict, cell_rows: int):
@@ -462,40 +464,31 @@ def pad_field(field, shapes: dict):
     programs (`shared_shapes`)."""
     import dataclasses
 
-    import jax.numpy as jnp
-
     have = field_shapes(field)
     if not fits(have, shapes):
         raise ValueError(f"a field of sizes {have} cannot be padded to {shapes}")
     if all(have[k] == shapes[k] for k in SHAPE_KEYS):
         return field
     g, p = field.geometry, field.params
-    C, F = shapes["cells"], shapes["faces"]
-
-    def rows_cols(a, fill, rows=C, cols=None):
-        a = np.asarray(a)
-        a = pad_rows(a, rows, fill)
-        if cols is not None and a.ndim >= 2 and a.shape[1] < cols:
-            pad = np.full((a.shape[0], cols - a.shape[1]) + a.shape[2:], fill, a.dtype)
-            a = np.concatenate([a, pad], axis=1)
-        return jnp.asarray(a)
-
-    geom = dataclasses.replace(
-        g,
-        normals=rows_cols(g.normals, 0, cols=F), offsets=rows_cols(g.offsets, 1, cols=F),
-        face_mask=rows_cols(g.face_mask, False, cols=F),
-        face_weight=rows_cols(g.face_weight, 0, cols=F),
-        neighbor=rows_cols(g.neighbor, -1, cols=F),
-        face_corner=rows_cols(g.face_corner, False, cols=F),
-        face_slot=rows_cols(g.face_slot, 0, cols=F), exit_face=rows_cols(g.exit_face, -1),
-        cell_kind=rows_cols(g.cell_kind, CELL_UNREACHABLE),
-        grid_cells=rows_cols(g.grid_cells, -1, rows=shapes["grid_rows"], cols=shapes["grid_cols"]),
-        grid_overflow=rows_cols(g.grid_overflow, -1, rows=shapes["grid_rows"],
-                                cols=shapes["overflow_cols"]),
-        grid_edges=jnp.asarray(_cols(np.asarray(g.grid_edges), shapes["edge_cols"], np.inf)),
-    )
-    params = dataclasses.replace(p, attractor=rows_cols(p.attractor, 0),
-                                 face_vectors=rows_cols(p.face_vectors, 0, rows=shapes["slots"]))
+    C, F, B = shapes["cells"], shapes["faces"], shapes["grid_rows"]
+    # (array, fill, rows, columns): cell rows and face columns as `pack_geometry` pads
+    padded = dict(
+        normals=(g.normals, 0, C, F), offsets=(g.offsets, 1, C, F),
+        face_mask=(g.face_mask, False, C, F), face_weight=(g.face_weight, 0, C, F),
+        neighbor=(g.neighbor, -1, C, F), face_corner=(g.face_corner, False, C, F),
+        face_slot=(g.face_slot, 0, C, F), exit_face=(g.exit_face, -1, C, None),
+        cell_kind=(g.cell_kind, CELL_UNREACHABLE, C, None),
+        grid_cells=(g.grid_cells, -1, B, shapes["grid_cols"]),
+        grid_overflow=(g.grid_overflow, -1, B, shapes["overflow_cols"]),
+        grid_edges=(g.grid_edges, np.inf, 0, shapes["edge_cols"]),
+        attractor=(p.attractor, 0, C, None), face_vectors=(p.face_vectors, 0, shapes["slots"], None))
+    host = []
+    for a, fill, rows, cols in padded.values():
+        a = pad_rows(np.asarray(a), rows, fill)
+        host.append(a if cols is None else _cols(a, cols, fill))
+    new = dict(zip(padded, jax.device_put(host)))  # one transfer; dtypes kept
+    geom = dataclasses.replace(g, **{k: v for k, v in new.items() if hasattr(g, k)})
+    params = dataclasses.replace(p, attractor=new["attractor"], face_vectors=new["face_vectors"])
     return dataclasses.replace(field, geometry=geom, params=params)
 
 
