@@ -20,7 +20,35 @@ import numpy as np
 import shapely
 
 __all__ = ["Collisions", "chords_into_boxes", "collisions", "collisions_sampled",
-           "subprocess_env"]
+           "shared", "subprocess_env"]
+
+_SHARED: list = []  # the padded sizes of `shared` in this process
+#: the least sizes `shared` pads to: every map of the property and fuzz tests fits
+SHARED_FLOOR = dict(cells=128, faces=12, slots=1536, grid_rows=512, grid_cols=6, overflow_cols=16)
+
+
+def shared(field):
+    """`field` padded to sizes shared with the fields padded before it in this test
+    process (`jaxfield._field.pack.pad_field`, as the command line pads for its
+    compilation cache), so that the random maps of a property test run the programs
+    compiled for the first one instead of compiling their own. Evaluations and
+    rollouts equal the field's (`tests/test_cache.py` checks it)."""
+    from jaxfield._field.pack import SHAPE_KEYS, field_shapes, fits, headroom, pad_field
+
+    have = field_shapes(field)
+    ok = [r for r in _SHARED if fits(have, r)]
+    if not ok:
+        want = headroom(have)
+        for k, v in SHARED_FLOOR.items():
+            want[k] = max(want[k], v)
+        for r in _SHARED:  # grow past every earlier size, so later maps fit too
+            if r["dim"] == have["dim"] and r["dtype"] == have["dtype"] \
+                    and (r["edge_cols"] == 0) == (have["edge_cols"] == 0):
+                want.update({k: max(want[k], r[k]) for k in SHAPE_KEYS})
+        want["slots"] = max(want["slots"], want["cells"] * want["faces"])
+        _SHARED.append(want)
+        ok = [want]
+    return pad_field(field, min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS)))
 
 
 def subprocess_env(**extra) -> dict:

@@ -19,6 +19,7 @@ from shapely.geometry import Polygon, box
 import jaxfield as jf
 
 import maps
+from helpers import shared
 
 METHODS = ("convex", "triangles", "trapezoids")
 FAST = settings(max_examples=6, deadline=None, derandomize=True,
@@ -89,7 +90,7 @@ def _check_map(free, method, offset, scale, seed):
     starts = maps.sample_free(env, 12, seed=int(rng.integers(1 << 30)))
     lo, hi = np.asarray(env.free.bounds).reshape(2, 2)
     diag = float(np.linalg.norm(hi - lo))
-    r = jf.rollout(field, starts, dt=diag / 300, steps=4000)
+    r = jf.rollout(shared(field), starts, dt=diag / 300, steps=4000)
     P = np.asarray(r.positions, np.float64)
     assert bool(np.asarray(r.reached).all()), "a start did not reach the goal"
     inside = shapely.intersects_xy(env.free, P[..., 0], P[..., 1])

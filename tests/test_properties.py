@@ -5,7 +5,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import jaxfield as jf
-from helpers import collisions
+from helpers import collisions, shared
 
 
 @st.composite
@@ -146,7 +146,7 @@ def _check_field_properties(env, method, seed):
             a, b = cx.face_vertices[c][j]
             q_wall.append((Q.add(0.5 * (a + b), c), cx.normals[c][j]))
 
-    get = Q.run(field)
+    get = Q.run(shared(field))
     vals = get(q_unit)
     assert np.all(np.isfinite(vals))
     far = np.linalg.norm(pts - env.goal, axis=1) > float(field.geometry.goal_radius) * 1.01
@@ -176,7 +176,7 @@ def test_random_maps_converge(case):
         p = rng.uniform(0, 10, 2)
         if env.free.contains(shapely.Point(p)) and env.free.boundary.distance(shapely.Point(p)) > 1e-2:
             starts.append(p)
-    r = jf.rollout(field, np.array(starts), dt=0.02, steps=4000)
+    r = jf.rollout(shared(field), np.array(starts), dt=0.02, steps=4000)
     assert np.asarray(r.reached).all()
     c = collisions(env.free, r.positions)  # saved states and the chords between them
     assert not c, str(c)

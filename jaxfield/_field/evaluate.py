@@ -49,14 +49,18 @@ def _precision_warning(dtype, origin):
 
 def _points(field: Field, points):
     """Points as an `(N, d)` array of the field's dtype (in the field's frame), plus
-    the leading shape."""
+    the leading shape. Host input stays a NumPy array (cast on the host, sent with
+    the call): casting or padding it on the device would compile a small program
+    for every new number of points."""
     if field.info.origin is not None:
         points = _to_frame(field, points)
-    p = points if isinstance(points, jax.Array) else jnp.asarray(points)
+    on_device = isinstance(points, jax.Array)
+    xp = jnp if on_device else np
+    p = points if on_device else np.asarray(points)
     d = field.dim
     if p.ndim == 0 or p.shape[-1] != d:
         raise ValueError(f"points must have shape (..., {d}), got {tuple(p.shape)}")
-    if not jnp.issubdtype(p.dtype, jnp.floating) and not jnp.issubdtype(p.dtype, jnp.integer):
+    if not xp.issubdtype(p.dtype, xp.floating) and not xp.issubdtype(p.dtype, xp.integer):
         raise ValueError(f"points must be numeric, got dtype {p.dtype}")
     lead = p.shape[:-1]
     if p.ndim != 2:
@@ -86,23 +90,31 @@ _evaluate_cells = jax.jit(_evaluate_cells_body)
 _evaluate = jax.jit(_evaluate_body)
 
 
+#: batches up to this many rows are padded to a power of two
+POW2_ROWS = 2048
+
+
 def batch_rows(n: int) -> int:
-    """The padded length of a batch of `n` rows: a power of two up to 16, then a
-    multiple of an eighth of the next power of two below (at most 12.5 % padding),
-    so that batches of similar size share compiled code."""
-    if n <= 16:
+    """The padded length of a batch of `n` rows: a power of two up to `POW2_ROWS`
+    (a small batch costs little even doubled, and its sizes then share a handful
+    of compiled programs), then a multiple of an eighth of the next power of two
+    below (at most 12.5 % padding), so that batches of similar size share
+    compiled code."""
+    if n <= POW2_ROWS:
         return max(1, 1 << max(0, n - 1).bit_length())
     step = 1 << (n.bit_length() - 4)
     return -(-n // step) * step
 
 
 def pad_batch(a, fill):
-    """`a (N, ...)` padded with `fill` rows up to `batch_rows(N)` (device side)."""
+    """`a (N, ...)` padded with `fill` rows up to `batch_rows(N)` (on the host for a
+    NumPy array, on the device for a jax.Array)."""
     n = a.shape[0]
     m = batch_rows(n)
     if m == n:
         return a
-    return jnp.concatenate([a, jnp.full((m - n,) + a.shape[1:], fill, a.dtype)])
+    xp = jnp if isinstance(a, jax.Array) else np
+    return xp.concatenate([a, xp.full((m - n,) + a.shape[1:], fill, a.dtype)])
 
 
 def _foreign(field) -> bool:
@@ -166,7 +178,8 @@ def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
     p, lead = _points(field, points)
     c = None
     if cells is not None:
-        c = jnp.asarray(cells, dtype=jnp.int32).reshape(-1)
+        c = (jnp.asarray(cells, dtype=jnp.int32) if isinstance(cells, jax.Array)
+             else np.asarray(cells).astype(np.int32)).reshape(-1)
         if c.shape[0] != p.shape[0]:
             raise ValueError(f"cells must have shape {lead}, got {tuple(jnp.shape(cells))}")
     m = _mesh_for(mesh, p, c)
