@@ -61,6 +61,8 @@ Cell fields (the attractor p of `unit(p - x)` per intermediate cell):
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from .._geometry.complex import CellComplex, advance_within, clamp_to_face, face_hit, padded_faces
@@ -100,12 +102,25 @@ def face_slots(cx: CellComplex, plan: Plan):
     return slot, v0, shared
 
 
+#: `_lifted_slots` per plan (with the complex it was made for): packing and the
+#: face families of one build ask for the same slots and cones several times
+_SLOTS: "weakref.WeakKeyDictionary[Plan, tuple]" = weakref.WeakKeyDictionary()
+
+
 def _lifted_slots(cx: CellComplex, plan: Plan):
     """`(slot, v0, shared, A, amask, pair)`: the slots, their cones, and the vectors
-    lifted into them, computed once for `face_slots` and `slot_constraints`."""
+    lifted into them, computed once per (complex, plan) for `face_slots` and
+    `slot_constraints` (read-only arrays)."""
+    got = _SLOTS.get(plan)
+    if got is not None and got[0] is cx:
+        return got[1]
     slot, vectors, shared = _perpendicular_slots(cx, plan)
     A, M, pair = _cones(cx, plan, slot, len(vectors))
-    return slot, _lift(vectors, A, M), shared, A, M, pair
+    out = (slot, _lift(vectors, A, M), shared, A, M, pair)
+    for a in out:
+        a.setflags(write=False)
+    _SLOTS[plan] = (cx, out)
+    return out
 
 
 #: the least margin `face_slots` leaves a face vector in its admissible cone
@@ -220,16 +235,21 @@ def admissible(desired, A, amask, v0, margin, iters: int = 50):
     `v0 (S, d)`. Returns unit vectors (vectorised over S)."""
     m = np.where(amask, np.minimum(margin, 0.5 * np.einsum("skd,sd->sk", A, v0)), -np.inf)
     V = _unit(np.where(np.linalg.norm(desired, axis=1, keepdims=True) > 0, desired, v0))
+    # cyclic projections, on the rows that still fall short of a constraint only
+    todo = np.flatnonzero(np.any(m - np.einsum("skd,sd->sk", A, V) > 0, axis=1))
     for _ in range(iters):
-        any_bad = False
+        if len(todo) == 0:
+            break
+        At, Mt, mt, W = A[todo], amask[todo], m[todo], V[todo]
+        any_bad = np.zeros(len(todo), bool)
         for k in range(A.shape[1]):
-            short = np.where(amask[:, k], m[:, k] - np.einsum("sd,sd->s", A[:, k], V), -1.0)
+            short = np.where(Mt[:, k], mt[:, k] - np.einsum("sd,sd->s", At[:, k], W), -1.0)
             bad = short > 0
             if bad.any():
-                any_bad = True
-                V = np.where(bad[:, None], _unit(V + 1.01 * short[:, None] * A[:, k]), V)
-        if not any_bad:
-            break
+                any_bad |= bad
+                W = np.where(bad[:, None], _unit(W + 1.01 * short[:, None] * At[:, k]), W)
+        V[todo] = W
+        todo = todo[any_bad]
 
     def feasible(W):
         return np.all(np.einsum("skd,sd->sk", A, _unit(W)) >= m - 1e-12, axis=1)
@@ -265,7 +285,7 @@ def slot_constraints(cx: CellComplex, plan: Plan):
     (always admissible), the face rows of each slot and whether it is shared.
     Vectorised over slots."""
     _, v0, shared, A, M, pair = _lifted_slots(cx, plan)
-    rows_of = [[int(a)] if b < 0 else [int(a), int(b)] for a, b in pair]
+    rows_of = [[a] if b < 0 else [a, b] for a, b in pair.tolist()]
     return A, M, v0, rows_of, shared
 
 

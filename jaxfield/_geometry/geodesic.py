@@ -53,6 +53,7 @@ distance is known from the 2-D one), median 10-13 %, 95th percentile <= 20 %
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field as dc_field
 from itertools import combinations_with_replacement
 
@@ -442,11 +443,20 @@ def _rot(e1, th):
     return np.stack([c * e1[..., 0] - s * e1[..., 1], s * e1[..., 0] + c * e1[..., 1]], axis=-1)
 
 
-def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
-    t_start = time.perf_counter()
+#: the goal-independent tables of the exact search, per complex (`_exact_setup`)
+_SETUP: "weakref.WeakKeyDictionary[CellComplex, dict]" = weakref.WeakKeyDictionary()
+
+
+def _exact_setup(cx: CellComplex) -> dict:
+    """What the exact search needs of the complex alone (the reflex fans, their
+    corners' angular ranges, the cells' farthest corners), computed once per
+    complex: a field re-goaled many times (`Field.with_goal`) searches the same
+    cells again."""
+    got = _SETUP.get(cx)
+    if got is not None:
+        return got
     P = _padded(cx)
     P0, mask = P["P0"], P["mask"]
-    C = cx.n_cells
     fans = _fans(cx)
     label = fans["label"]
     reflex = fans["boundary"] & (fans["total"] > np.pi + 1e-9)
@@ -457,7 +467,8 @@ def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
     inc_node = fan_node[label]  # node at each corner row (-1: not a bend)
     first_row = np.full(len(fans["total"]), -1, dtype=np.int64)
     first_row[label[::-1]] = np.arange(len(label))[::-1]
-    pos = np.concatenate([goal[None], cx.vertex[first_row[fan_ids]]])
+    # node 0 (the goal) is filled in per search
+    pos = np.concatenate([np.zeros((1, 2)), cx.vertex[first_row[fan_ids]]])
     e1 = np.concatenate([np.zeros((1, 2)), fans["e1"][fan_ids]])
     beta = np.concatenate([[2 * np.pi], fans["total"][fan_ids]])
     # corners of each node (CSR by node) with their angular range from e1
@@ -472,6 +483,22 @@ def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
     Dv = np.where(mask[:, None, :], Dv, 0.0).max(axis=2)
     far_row = np.zeros(len(cx.vertex))
     far_row[P["rows"][mask]] = Dv[mask]
+    out = dict(n_nodes=n_nodes, inc_node=inc_node, pos=pos, e1=e1, beta=beta, rows=rows,
+               inc_start=inc_start, th_r=th_r, th_l=th_l, far_row=far_row,
+               median_extent=float(np.median(np.linalg.norm(_cell_extent(P0, mask), axis=1))))
+    _SETUP[cx] = out
+    return out
+
+
+def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
+    t_start = time.perf_counter()
+    S = _exact_setup(cx)
+    C = cx.n_cells
+    n_nodes, inc_node, e1, beta = S["n_nodes"], S["inc_node"], S["e1"], S["beta"]
+    rows, inc_start, th_r, th_l, far_row = (S[k] for k in ("rows", "inc_start", "th_r", "th_l",
+                                                           "far_row"))
+    pos = S["pos"].copy()
+    pos[0] = goal
     # flat face rows: face k of a cell runs from its vertex k to k+1
     V0 = cx.vertex
     V1 = cx.vertex[cx._next_vertex]
@@ -480,7 +507,7 @@ def _exact_2d(cx: CellComplex, goal, g: int, sweep) -> Geodesic:
     scale = float(np.ptp(cx.vertex, axis=0).max()) or 1.0
     eps = 1e-12 * scale
     if sweep is None:
-        sweep = 4.0 * float(np.median(np.linalg.norm(_cell_extent(P0, mask), axis=1)))
+        sweep = 4.0 * S["median_extent"]
     sweep = float(sweep)
     t_setup = time.perf_counter()
 
