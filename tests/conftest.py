@@ -56,9 +56,13 @@ CI_SLOW = {
     "test_cad_shapes.py::test_check_field_passes[crossing_spheres]",
     # 3-D arrangements
     "test_nd.py::test_arrangement_3d_tetrahedron",
-    # CAD fields on two forced CPU devices in 3-D (the 2-D case is in the fast suite)
+    # CAD fields on two forced CPU devices, 2-D and 3-D (the fast suite runs the
+    # polygonal fields on two devices)
+    "test_shard.py::test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices[2d]",
     "test_shard.py::test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices[3d]",
-    # the reverse-differentiable fixed-length rollout
+    # the reverse-differentiable fixed-length rollout, and its vjp in float64 against
+    # numerical derivatives (jax.test_util.check_grads)
+    "test_tune.py::test_check_grads_rollout_loss_float64",
     "test_scale.py::test_fixed_length_rollout_is_reverse_differentiable",
     # local repair / rebuild of a trapezoidal field
     "test_dynamic.py::test_add_and_remove_obstacle[trapezoids]",

@@ -11,14 +11,16 @@ import shapely
 import jax.numpy as jnp
 
 import jaxfield as jf
-from helpers import collisions
+from helpers import collisions, shared
 from maps import ALL_MAPS, sample_free
 
 
 def run_map(env, method, n, seed=0, steps=4000):
+    """Build and roll out; the field rolled out is padded to the sizes the maps of
+    this module share (`helpers.shared`: the same trajectories, one compilation)."""
     field = jf.build_field(env, method=method)
     starts = sample_free(env, n, seed)
-    r = jf.rollout(field, starts, dt=0.02, steps=steps)
+    r = jf.rollout(shared(field), starts, dt=0.02, steps=steps)
     return field, starts, r
 
 

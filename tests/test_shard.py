@@ -116,9 +116,11 @@ CAD_SCRIPT = textwrap.dedent(
 )
 
 
-# the 3-D case compiles its own locate, evaluate and rollout programs twice (one
-# and two devices): ~60 s, so it is slow (and in CI's slow run, conftest.CI_SLOW)
-@pytest.mark.parametrize("dim", ["2d", pytest.param("3d", marks=pytest.mark.slow)])
+# each case compiles its own locate, evaluate and rollout programs twice (one and
+# two devices): 2-D ~25 s, 3-D ~60 s, so both are slow (and in CI's slow run,
+# conftest.CI_SLOW); the fast suite splits polygonal fields over two devices above
+@pytest.mark.slow
+@pytest.mark.parametrize("dim", ["2d", "3d"])
 def test_cad_fields_sharded_equals_unsharded_on_two_forced_cpu_devices(dim):
     pytest.importorskip("sympy")
     env = subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")

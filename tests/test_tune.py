@@ -243,6 +243,10 @@ def test_differentiable_scan_gets_through_cells_thinner_than_its_substeps():
     assert np.asarray(adaptive.reached).all()
 
 
+# three compilations of the float64 rollout (forward, linearised, transposed): in
+# CI's slow run (conftest.CI_SLOW); the fast suite's reverse-mode check is the
+# finite-difference test below
+@pytest.mark.slow
 def test_check_grads_rollout_loss_float64(small64):
     from jax.test_util import check_grads
 
