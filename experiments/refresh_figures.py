@@ -878,6 +878,22 @@ def _cache_second(A):
             f"{u['compile_s']:.1f} s on compilation (XLA {u['backend_compile_s']:.2f} s)")
 
 
+SHARED = "experiments/results/bench_shared.json"
+
+
+@figure("shared-second-map", SHARED)
+def _shared_second_map(A):
+    d = A(SHARED)
+    s, o = d["shared"], d["own_shapes"]
+    return (f"the second map's first rollout (16 starts x 400 steps) took "
+            f"{sec(s['rollout_first_s'])} s instead of {sec(o['rollout_first_s'])} s "
+            f"({d['first_rollout_ratio_own_to_shared']:.0f}x), its first evaluation (300 points) "
+            f"{s['evaluate_first_s']:.2g} s instead of {sec(o['evaluate_first_s'])} s; the padded "
+            f"field's steady calls cost {sec(s['rollout_steady_s'])} s against "
+            f"{sec(o['rollout_steady_s'])} s (rollout) and {ms(s['evaluate_steady_s'])} ms against "
+            f"{ms(o['evaluate_steady_s'])} ms (evaluation)")
+
+
 # ------------------------------------------------------------------------------ engine
 
 

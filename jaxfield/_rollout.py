@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 
 from ._field.kernel import kernel_table, slack_at, vectors_at
+from ._field.pack import in_process
 from ._compact import on_subset, on_subset_once, row_map
 from ._field.locate import locate_points, segment_free, walk_point
 from ._field.types import Field
@@ -721,7 +722,9 @@ def rollout(
                   integrator=integrator, summary_only=bool(summary_only), safe=bool(safe))
     m = _mesh_for(mesh, x)
 
-    arrays = field.arrays()   # compiled code shared by every map of the same shapes
+    # compiled code shared by every map of the same shapes, and for small work by the
+    # maps of similar shapes used before in this process (padded, `in_process`)
+    arrays = (in_process(field, x.shape[0] * max(int(steps), 1)) if m is None else field).arrays()
 
     def run(batch):
         return run_batch(_rollout, _rollout_body, m, arrays, batch, (dt_a, tol_a, limit), static,

@@ -103,11 +103,14 @@ def test_flag_is_in_help(capsys):
     assert "--no-cache" in capsys.readouterr().out
 
 
-def test_padded_field_evaluates_and_rolls_out_the_same():
-    """`pad_field` to larger sizes (what the command line does to share compiled
-    programs between maps) changes no vector, cell id or trajectory."""
+def test_padded_field_evaluates_and_rolls_out_the_same(monkeypatch):
+    """`pad_field` to larger sizes (what the command line and, for small work, the
+    public functions do to share compiled programs between maps) changes no
+    vector, cell id or trajectory."""
     import jaxfield as jf
     from jaxfield._field.pack import field_shapes, headroom, pad_field
+
+    monkeypatch.setenv("JAXFIELD_SHARED_SHAPES", "0")  # the field as packed, unpadded
 
     field = jf.build_field(jf.example_environment("office"))
     big = pad_field(field, headroom(field_shapes(field)))
@@ -185,3 +188,53 @@ def test_command_line_pads_only_small_work(tmp_path):
     assert field_shapes(_shared(args, field, SHARE_STEPS, SHARE_STEPS)) != field_shapes(field)
     assert _shared(args, field, SHARE_STEPS + 1, SHARE_STEPS) is field
     assert _shared(argparse.Namespace(cache_dir=None), field, 1, SHARE_STEPS) is field
+
+
+def test_public_functions_share_padded_sizes_within_a_process(monkeypatch):
+    """Small work on a second map of similar size runs the programs compiled for
+    the first (`pack.in_process`): no new rollout or evaluation program, the same
+    trajectories, vectors and cells as the unpadded field; a loop of small calls
+    pads once; big work, traced fields and `JAXFIELD_SHARED_SHAPES=0` are left
+    as they are."""
+    import jaxfield as jf
+    from jaxfield import _rollout as R
+    from jaxfield._field import evaluate as E
+    from jaxfield._field import pack
+    from maps import random_clutter, sample_free
+
+    monkeypatch.setattr(pack, "_SIZES", [])
+    monkeypatch.setattr(pack, "_RECENT", [])
+    office = jf.build_field(jf.example_environment("office"))
+    env = random_clutter(1, n_obstacles=30)
+    clutter = jf.build_field(env)
+    assert pack.field_shapes(clutter) != pack.field_shapes(office)
+    kw = dict(dt=0.05, steps=400, integrator="euler")
+    starts = sample_free(env, 16, seed=0)
+    pts = sample_free(env, 300, seed=1)
+    office_env = jf.example_environment("office")
+    jf.rollout(office, sample_free(office_env, 16, seed=0), **kw)
+    jf.evaluate(office, sample_free(office_env, 300, seed=1))   # the same batch size
+    n_roll, n_eval = R._rollout._cache_size(), E._evaluate._cache_size()
+    r = jf.rollout(clutter, starts, **kw)
+    v = jf.evaluate(clutter, pts)
+    assert R._rollout._cache_size() == n_roll, "the second map compiled its own rollout"
+    assert E._evaluate._cache_size() == n_eval, "the second map compiled its own evaluation"
+    assert pack.in_process(clutter, 10) is pack.in_process(clutter, 10)  # padded once
+    # the same results as the field as packed
+    monkeypatch.setenv("JAXFIELD_SHARED_SHAPES", "0")
+    assert pack.in_process(clutter, 10) is clutter
+    r0 = jf.rollout(clutter, starts, **kw)
+    np.testing.assert_array_equal(np.asarray(r.positions), np.asarray(r0.positions))
+    np.testing.assert_array_equal(np.asarray(r.cells), np.asarray(r0.cells))
+    np.testing.assert_array_equal(np.asarray(v), np.asarray(jf.evaluate(clutter, pts)))
+    monkeypatch.delenv("JAXFIELD_SHARED_SHAPES")
+    # big work pays its own compilation; traced arrays are the caller's program
+    assert pack.in_process(clutter, pack.SHARE_WORK + 1) is clutter
+    seen = []
+
+    def inside(f, x):
+        seen.append(pack.in_process(f, 10) is f)
+        return jf.evaluate(f, x)
+
+    np.testing.assert_array_equal(np.asarray(jax.jit(inside)(clutter, pts)), np.asarray(v))
+    assert seen == [True]

@@ -17,6 +17,7 @@ from .._compact import row_map
 from .._errors import CoordinatePrecisionWarning
 from .kernel import kernel_table, vectors_at
 from .locate import locate_points
+from .pack import in_process
 from .types import Field
 
 __all__ = ["evaluate", "locate"]
@@ -156,7 +157,8 @@ def locate(field: Field, points, *, mesh=None) -> jax.Array:
     p, lead = _points(field, points)
     m = _mesh_for(mesh, p)
     if m is None:
-        c = _locate(field.arrays(), pad_batch(p, jnp.nan))[: p.shape[0]]
+        arrays = in_process(field, p.shape[0]).arrays()
+        c = _locate(arrays, pad_batch(p, jnp.nan))[: p.shape[0]]
     else:
         from .._shard import sharded_call
 
@@ -183,14 +185,15 @@ def evaluate(field: Field, points, cells=None, *, mesh=None) -> jax.Array:
         if c.shape[0] != p.shape[0]:
             raise ValueError(f"cells must have shape {lead}, got {tuple(jnp.shape(cells))}")
     m = _mesh_for(mesh, p, c)
-    arrays = field.arrays()
     if m is None:
+        arrays = in_process(field, p.shape[0]).arrays()
         n, pp = p.shape[0], pad_batch(p, jnp.nan)
         v = (_evaluate(arrays, pp) if c is None else
              _evaluate_cells(arrays, pp, pad_batch(c, -1)))[:n]
     else:
         from .._shard import sharded_call
 
+        arrays = field.arrays()
         if c is None:
             v = sharded_call(_evaluate_body, m, arrays, (p,))
         else:

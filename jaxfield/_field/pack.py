@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from .types import (CELL_GOAL, CELL_INTERMEDIATE, CELL_UNREACHABLE, Field, Field
 __all__ = ["round_faces", "build_grid", "grid_of", "regrid", "plan_arrays", "pack_geometry",
            "goal_distances", "goal_weights", "to_device", "choose_origin", "shift", "bucket",
            "pad_rows", "SHAPE_KEYS", "field_shapes", "fits", "pad_field", "headroom",
-           "shared_shapes"]
+           "shared_shapes", "in_process", "SHARE_WORK"]
 
 
 def round_faces(f: int) -> int:
@@ -555,4 +556,57 @@ def shared_shapes(field, directory: str | os.PathLike | None):
     else:
         target = headroom(have)
         _record(directory, target)
+    if target not in _SIZES:  # `in_process` then keeps this field as it is
+        _SIZES.append(target)
     return pad_field(field, target)
+
+
+#: work (points to evaluate or locate, or starts x steps of a rollout) up to which
+#: the public functions run a field padded to sizes shared in this process
+#: (`in_process`); bigger work pays its own compilation, not the padding
+SHARE_WORK = 1_000_000
+_SIZES: list = []  # the padded sizes used in this process
+_RECENT: list = []  # (weak references to a field's arrays, its info, its padded copy), newest last
+_RECENT_KEEP = 8
+
+
+def in_process(field, work: int):
+    """`field` padded to sizes shared with the fields used before it in this process,
+    for small `work` (at most `SHARE_WORK`): the first evaluation or rollout of a new
+    map of similar size runs the programs compiled for an earlier one instead of
+    compiling its own (~2-8 s each on a 2-core CPU), as the command line does across
+    processes (`shared_shapes`). The padded sizes are the smallest used before that
+    hold the field and pad its cell rows at most `MAX_CELL_PADDING`-fold, else
+    `headroom` of its own, remembered for the next map. The padded copy of the
+    last few fields is kept, so a loop of small calls pads once. Results equal the
+    field's (padded cells are never visited, padded faces multiply the bump by exactly
+1; `tests/test_cache.py` checks it).
+
+    The field is returned as it is for bigger work, for a field that is not a packed
+    polygonal `Field`, for traced arrays (inside `jax.jit` or `jax.grad`, where the
+    caller's own program is compiled anyway) and with `JAXFIELD_SHARED_SHAPES=0`."""
+    if work > SHARE_WORK or not isinstance(field, Field) \
+            or os.environ.get("JAXFIELD_SHARED_SHAPES", "1") == "0":
+        return field
+    leaves = tuple(jax.tree_util.tree_leaves(field))  # a field is its arrays (and its info)
+    if any(isinstance(a, jax.core.Tracer) for a in leaves):
+        return field
+    for refs, info, padded in reversed(_RECENT):
+        if info is field.info and len(refs) == len(leaves) \
+                and all(r() is a for r, a in zip(refs, leaves)):
+            return padded
+    have = field_shapes(field)
+    ok = [r for r in _SIZES if fits(have, r) and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
+    if ok:
+        target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
+    else:
+        target = headroom(have)
+        _SIZES.append(target)
+    padded = pad_field(field, target)
+    try:
+        refs = tuple(weakref.ref(a) for a in leaves)
+    except TypeError:  # pragma: no cover - arrays that take no weak reference: no reuse
+        return padded
+    _RECENT.append((refs, field.info, padded))
+    del _RECENT[:-_RECENT_KEEP]
+    return padded
