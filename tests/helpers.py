@@ -29,10 +29,13 @@ SHARED_FLOOR = dict(cells=128, faces=12, slots=1536, grid_rows=512, grid_cols=6,
 
 def shared(field):
     """`field` padded to sizes shared with the fields padded before it in this test
-    process (`jaxfield._field.pack.pad_field`, as the command line pads for its
-    compilation cache), so that the random maps of a property test run the programs
-    compiled for the first one instead of compiling their own. Evaluations and
-    rollouts equal the field's (`tests/test_cache.py` checks it)."""
+    process (`jaxfield._field.pack.pad_field`), so that the random maps of a property
+    test run the programs compiled for the first one instead of compiling their own.
+    The public functions do the same for small work (`pack.in_process`), with sizes
+    fitted to each map; these start from `SHARED_FLOOR`, so that every map of the
+    property and fuzz tests fits the first sizes. Evaluations and rollouts equal
+    the field's (`tests/test_cache.py` checks it)."""
+    from jaxfield._field import pack
     from jaxfield._field.pack import SHAPE_KEYS, field_shapes, fits, headroom, pad_field
 
     have = field_shapes(field)
@@ -48,7 +51,10 @@ def shared(field):
         want["slots"] = max(want["slots"], want["cells"] * want["faces"])
         _SHARED.append(want)
         ok = [want]
-    return pad_field(field, min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS)))
+    target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
+    if target not in pack._SIZES:  # the public functions then run it as it is
+        pack._SIZES.append(target)
+    return pad_field(field, target)
 
 
 def subprocess_env(**extra) -> dict:
