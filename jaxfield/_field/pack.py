@@ -548,17 +548,22 @@ def shared_shapes(field, directory: str | os.PathLike | None):
         return field
     directory = Path(directory)
     have = field_shapes(field)
-    ok = [r for r in _recorded(directory)
-          if set(SHAPE_KEYS) <= set(r) and "dim" in r and "dtype" in r and fits(have, r)
-          and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
-    if ok:
-        target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
-    else:
+    recorded = [r for r in _recorded(directory)
+                if set(SHAPE_KEYS) <= set(r) and "dim" in r and "dtype" in r]
+    target = _smallest_fit(have, recorded)
+    if target is None:
         target = headroom(have)
         _record(directory, target)
     if target not in _SIZES:  # `in_process` then keeps this field as it is
         _SIZES.append(target)
     return pad_field(field, target)
+
+
+def _smallest_fit(have: dict, sizes: list) -> dict | None:
+    """The smallest of `sizes` that holds a field of sizes `have` and pads its cell
+    rows at most `MAX_CELL_PADDING`-fold; None if there is none."""
+    ok = [r for r in sizes if fits(have, r) and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
+    return min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS)) if ok else None
 
 
 #: work (points to evaluate or locate, or starts x steps of a rollout) up to which
@@ -596,10 +601,8 @@ def in_process(field, work: int):
                 and all(r() is a for r, a in zip(refs, leaves)):
             return padded
     have = field_shapes(field)
-    ok = [r for r in _SIZES if fits(have, r) and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
-    if ok:
-        target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
-    else:
+    target = _smallest_fit(have, _SIZES)
+    if target is None:
         target = headroom(have)
         _SIZES.append(target)
     padded = pad_field(field, target)

@@ -400,8 +400,7 @@ def geodesic_face_vectors(cx: CellComplex, plan: Plan, attractor, crossing, aim=
     where the two cells head for different anchors, to the exiting cell's aim
     point when it lies beyond the face - elsewhere from the face centroid to the
     cell's attractor (the goal in the goal cell), made admissible with `margin`."""
-    slot, v0, shared, A, amask, pair = _lifted_slots(cx, plan)
-    S = len(v0)
+    _, v0, shared, A, amask, pair = _lifted_slots(cx, plan)
     r0 = pair[:, 0]
     r1 = np.where(pair[:, 1] >= 0, pair[:, 1], r0)
     c0, c1 = cx.face_cell[r0], cx.face_cell[r1]

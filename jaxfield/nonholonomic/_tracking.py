@@ -59,6 +59,7 @@ from .._errors import JaxfieldError, StartError
 from .._field.kernel import kernel_table, vector_at
 from .._compact import on_subset
 from .._field.locate import locate_points
+from .._field.pack import in_process
 from .._rollout import Rollout, SubstepLevels, _track, kept_states, step_plan
 
 __all__ = [
@@ -527,7 +528,9 @@ def track(
         raise TrackingError(f"refine must be increasing substep counts >= 1, each a multiple "
                             f"of the one before, got {refine}")
     p = _poses(field, poses)
-    c = np.asarray(_locate_local(field.arrays(), p[:, :2]))
+    # small work runs the field padded to sizes shared in this process (`in_process`)
+    arrays = in_process(field, p.shape[0] * int(steps)).arrays()
+    c = np.asarray(_locate_local(arrays, p[:, :2]))
     if np.any(c < 0):
         bad = np.flatnonzero(c < 0)
         raise StartError(f"{len(bad)} start pose(s) outside the field's free space, e.g. row "
@@ -539,7 +542,7 @@ def track(
         raise TrackingError(f"noise standard deviations must be >= 0, got {noise}")
     dtype = field.dtype
     cap, limit = step_plan(int(steps), int(save_every), True, False)
-    r = _track_jit(field.arrays(), p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
+    r = _track_jit(arrays, p, jnp.asarray(dt, dtype), jnp.asarray(goal_tol, dtype),
                    jnp.asarray([sv, so], dtype), jax.random.PRNGKey(seed), limit,
                    model=model, steps=cap, save_every=int(save_every),
                    refine=refine)
