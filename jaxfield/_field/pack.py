@@ -584,8 +584,8 @@ def in_process(field, work: int):
     hold the field and pad its cell rows at most `MAX_CELL_PADDING`-fold, else
     `headroom` of its own, remembered for the next map. The padded copy of the
     last few fields is kept, so a loop of small calls pads once. Results equal the
-    field's (padded cells are never visited, padded faces multiply the bump by exactly
-1; `tests/test_cache.py` checks it).
+    field's (padded cells are never visited, padded faces multiply the bump by
+    exactly 1; `tests/test_cache.py` checks it).
 
     The field is returned as it is for bigger work, for a field that is not a packed
     polygonal `Field`, for traced arrays (inside `jax.jit` or `jax.grad`, where the
