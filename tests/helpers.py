@@ -36,11 +36,11 @@ def shared(field):
     property and fuzz tests fits the first sizes. Evaluations and rollouts equal
     the field's (`tests/test_cache.py` checks it)."""
     from jaxfield._field import pack
-    from jaxfield._field.pack import SHAPE_KEYS, field_shapes, fits, headroom, pad_field
+    from jaxfield._field.pack import SHAPE_KEYS, field_shapes, headroom, pad_field
 
     have = field_shapes(field)
-    ok = [r for r in _SHARED if fits(have, r)]
-    if not ok:
+    target = pack._smallest_fit(have, _SHARED, max_padding=None)
+    if target is None:
         want = headroom(have)
         for k, v in SHARED_FLOOR.items():
             want[k] = max(want[k], v)
@@ -50,8 +50,7 @@ def shared(field):
                 want.update({k: max(want[k], r[k]) for k in SHAPE_KEYS})
         want["slots"] = max(want["slots"], want["cells"] * want["faces"])
         _SHARED.append(want)
-        ok = [want]
-    target = min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS))
+        target = want
     if target not in pack._SIZES:  # the public functions then run it as it is
         pack._SIZES.append(target)
     return pad_field(field, target)

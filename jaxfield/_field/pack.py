@@ -559,10 +559,11 @@ def shared_shapes(field, directory: str | os.PathLike | None):
     return pad_field(field, target)
 
 
-def _smallest_fit(have: dict, sizes: list) -> dict | None:
+def _smallest_fit(have: dict, sizes: list, max_padding: float | None = MAX_CELL_PADDING):
     """The smallest of `sizes` that holds a field of sizes `have` and pads its cell
-    rows at most `MAX_CELL_PADDING`-fold; None if there is none."""
-    ok = [r for r in sizes if fits(have, r) and r["cells"] <= MAX_CELL_PADDING * have["cells"]]
+    rows at most `max_padding`-fold (None: any); None if there is none."""
+    ok = [r for r in sizes if fits(have, r)
+          and (max_padding is None or r["cells"] <= max_padding * have["cells"])]
     return min(ok, key=lambda r: tuple(r[k] for k in SHAPE_KEYS)) if ok else None
 
 

@@ -486,6 +486,9 @@ def _exact_setup(cx: CellComplex) -> dict:
     out = dict(n_nodes=n_nodes, inc_node=inc_node, pos=pos, e1=e1, beta=beta, rows=rows,
                inc_start=inc_start, th_r=th_r, th_l=th_l, far_row=far_row,
                median_extent=float(np.median(np.linalg.norm(_cell_extent(P0, mask), axis=1))))
+    for a in out.values():  # shared by every search on this complex
+        if isinstance(a, np.ndarray):
+            a.setflags(write=False)
     _SETUP[cx] = out
     return out
 
